@@ -1,0 +1,1 @@
+"""Shared pure code: parameters, quaternion math, vehicle and motor models."""
