@@ -1,0 +1,200 @@
+"""Node-side helpers shared by every safemav node (imports rclpy: never use from a core).
+
+- :class:`SafemavNode` declares the node's parameter schema as ROS parameters, reads them back and
+  validates them into the typed schema object ``self.p`` (a bad value stops the node with one line).
+- :class:`Diagnostics` counts rejected inputs and events and publishes ``/diagnostics`` at 1 Hz.
+- :func:`run_node` is the ``main()`` of every ``ros2 run safemav <node>`` executable.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+from typing import Any
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+
+from . import params as P
+from . import topics
+
+# Control and sensor streams: reliable, shallow (lockstep simulation relies on no silent drops).
+QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+# Latched state (mission state, FCU state): late joiners get the last value.
+QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+OK, WARN, ERROR, STALE = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR, DiagnosticStatus.STALE
+
+
+def stamp_to_s(stamp) -> float:
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+def s_to_stamp(t: float) -> Time:
+    sec = math.floor(t)
+    return Time(sec=int(sec), nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+
+
+def finite(*arrays) -> bool:
+    return all(np.all(np.isfinite(np.asarray(a, dtype=float))) for a in arrays)
+
+
+def _ros_value(v: Any):
+    """Schema default → a value rclpy can declare (typed lists; empty lists need a type)."""
+    if isinstance(v, tuple):
+        v = list(v)
+    if isinstance(v, list):
+        if all(isinstance(x, bool) for x in v) and v:
+            return v
+        if all(isinstance(x, int) and not isinstance(x, bool) for x in v) and v:
+            return v
+        return [float(x) for x in v]
+    return v
+
+
+class Diagnostics:
+    """Counters and a status level, published on /diagnostics at 1 Hz (and on demand)."""
+
+    def __init__(self, node: Node, period_s: float = 1.0):
+        self.node = node
+        self.name = node.get_name()
+        self.counters: dict[str, int] = {}
+        self.values: dict[str, str] = {}
+        self.level = OK
+        self.message = "ok"
+        self.pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 50)
+        self.timer = node.create_timer(period_s, self.publish)
+
+    def count(self, key: str, n: int = 1) -> int:
+        self.counters[key] = self.counters.get(key, 0) + n
+        return self.counters[key]
+
+    def set(self, key: str, value) -> None:
+        self.values[key] = str(value)
+
+    def status(self, level, message: str, publish_now: bool = False) -> None:
+        changed = (level, message) != (self.level, self.message)
+        self.level, self.message = level, message
+        if publish_now and changed:
+            self.publish()
+
+    def event(self, level, message: str) -> None:
+        """A one-off event (failure detected, strategy switched…): logged and published at once."""
+        log = {OK: self.node.get_logger().info, WARN: self.node.get_logger().warning}.get(
+            level, self.node.get_logger().error)
+        log(message)
+        self.count("events")
+        st = DiagnosticStatus(level=level, name=f"{self.name}/event", message=message,
+                              hardware_id="safemav")
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.node.get_clock().now().to_msg()
+        self.pub.publish(arr)
+
+    def publish(self) -> None:
+        st = DiagnosticStatus(level=self.level, name=self.name, message=self.message, hardware_id="safemav")
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(self.counters.items())]
+        st.values += [KeyValue(key=k, value=v) for k, v in sorted(self.values.items())]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.node.get_clock().now().to_msg()
+        self.pub.publish(arr)
+
+
+class SafemavNode(Node):
+    """A node whose parameters are a validated schema object ``self.p``.
+
+    ``overrides`` (dotted key → value) come from the launcher, which has already validated the
+    files they came from; under ``ros2 run`` the values come from ``--ros-args --params-file``.
+    """
+
+    schema: type | None = None
+
+    def __init__(self, name: str, overrides: dict | None = None, **kwargs):
+        # kwargs go to rclpy Node (e.g. context=, namespace=)
+        po = [Parameter(k, value=_ros_value(v)) for k, v in (overrides or {}).items()
+              if not k.startswith("use_sim_time")]
+        if overrides and "use_sim_time" in overrides:
+            po.append(Parameter("use_sim_time", value=bool(overrides["use_sim_time"])))
+        super().__init__(name, parameter_overrides=po, **kwargs)
+        self.diag = Diagnostics(self)
+        self.p = None
+        if self.schema is not None:
+            self.p = self._load_schema(self.schema)
+
+    def _load_schema(self, cls):
+        flat = {}
+        dyn = ParameterDescriptor(dynamic_typing=True)
+        for key, default in _defaults_or_none(cls).items():
+            self.declare_parameter(key, _ros_value(default) if default is not None else None, dyn)
+            value = self.get_parameter(key).value
+            if value is None:
+                continue
+            if not isinstance(value, (str, bool, int, float)):
+                value = list(value)
+            flat[key] = (value, f"parameters of node {self.get_name()}")
+        try:
+            return P.build(cls, flat, strict=False)
+        except P.ParamError as e:
+            self.get_logger().fatal(str(e))
+            raise
+
+    def now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+
+def _defaults_or_none(cls) -> dict:
+    import dataclasses
+    import typing
+    out = {}
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        typ = hints[f.name]
+        if dataclasses.is_dataclass(typ):
+            out.update({f"{f.name}.{k}": v for k, v in _defaults_or_none(typ).items()})
+        elif f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+            out[f.name] = f.default_factory()  # type: ignore[misc]
+        else:
+            out[f.name] = None
+    return out
+
+
+def run_node(node_cls, argv: list[str] | None = None) -> int:
+    """``main()`` of a ``ros2 run`` executable: init, spin one node, shut down cleanly on signals."""
+    argv = sys.argv if argv is None else argv
+    rclpy.init(args=argv)
+    stop = threading.Event()
+    try:
+        node = node_cls()
+    except P.ParamError as e:
+        print(f"safemav: {e}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    from rclpy.executors import SingleThreadedExecutor
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+
+    def _stop(*_):
+        stop.set()
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    try:
+        while not stop.is_set() and rclpy.ok():
+            ex.spin_once(timeout_sec=0.1)
+    finally:
+        close = getattr(node, "close", None)
+        if close:
+            close()
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

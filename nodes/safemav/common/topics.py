@@ -1,0 +1,36 @@
+"""Names of every topic and service of the graph (the contract between nodes).
+
+| name | type | rate | frame |
+|---|---|---|---|
+see README.md "Topics" for the table; keep both in sync.
+"""
+CLOCK = "/clock"                          # rosgraph_msgs/Clock, sim only
+IMU = "/imu"                              # sensor_msgs/Imu, 400 Hz, frame imu (FLU, IMU frame S)
+MOCAP_POSE = "/mocap/pose"                # geometry_msgs/PoseStamped, 100 Hz, world (ENU) → marker frame V
+BATTERY = "/battery"                      # sensor_msgs/BatteryState, 10 Hz
+FCU_STATE = "/fcu/state"                  # safemav_interfaces/FcuState, 2 Hz + on change
+ODOMETRY = "/odometry"                    # nav_msgs/Odometry, 400 Hz, world → body (B, FLU)
+REFERENCE = "/reference"                  # trajectory_msgs/MultiDOFJointTrajectory, horizon references, 20-100 Hz
+WRENCH_CMD = "/control/wrench"            # geometry_msgs/WrenchStamped, 100 Hz, body: torque = M_B, force.z = T
+MOTOR_COMMANDS = "/motor_commands"        # safemav_interfaces/MotorCommands, 100 Hz
+ATTITUDE_SETPOINT = "/attitude_setpoint"  # safemav_interfaces/AttitudeThrust, 20-100 Hz
+MOTOR_HEALTH = "/motor_health"            # safemav_interfaces/MotorHealth, 400 Hz (fault EKF)
+NMPC_PATH = "/nmpc/predicted_path"        # nav_msgs/Path, 10 Hz (downsampled horizon)
+NMPC_STATS = "/nmpc/stats"                # safemav_interfaces/SolverStats, 100 Hz
+MPC_STATS = "/mpc/stats"                  # safemav_interfaces/SolverStats
+ALLOCATION_STATS = "/allocation/stats"    # safemav_interfaces/SolverStats, 100 Hz
+MISSION_STATE = "/mission/state"          # safemav_interfaces/MissionState, 10 Hz + on change
+TARGET = "/target"                        # safemav_interfaces/TargetState, 20 Hz
+CAMERA_IMAGE = "/camera/image"            # sensor_msgs/Image, 20 Hz, camera frame
+ARM_COMMAND = "/arm/command"              # safemav_interfaces/ArmCommand, 100 Hz
+GROUND_TRUTH = "/ground_truth/odometry"   # nav_msgs/Odometry, 100 Hz, sim only, evaluation only
+GROUND_TRUTH_MOTORS = "/ground_truth/motors"  # safemav_interfaces/MotorCommands (actual thrusts), sim only
+DIAGNOSTICS = "/diagnostics"              # diagnostic_msgs/DiagnosticArray, 1 Hz per node + on events
+
+SRV_ARM = "/fcu/arm"                      # safemav_interfaces/Arm
+SRV_MISSION = "/mission/command"          # safemav_interfaces/SetMissionMode
+SRV_INJECT_FAULT = "/sim/inject_fault"    # safemav_interfaces/InjectFault (sim only)
+
+WORLD_FRAME = "world"
+BODY_FRAME = "body"
+IMU_FRAME = "imu"
