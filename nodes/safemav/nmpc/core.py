@@ -1,0 +1,323 @@
+"""Quaternion NMPC core (thesis 4.5.1–4.5.2, eq 4.1–4.5, Table 4.2): pure, no ROS, no clock.
+
+x = [r_WB (3), q_WB xyzw (4), v_WB (3), w_B (3)], u = [M_B (3) N m, T N].  World ENU, body FLU.
+Scheme: multiple shooting, Gauss-Newton, one HPIPM QP per call (real-time iteration) with a
+shifted warm start; the QP lives in the 12-D tangent space (q = q̄ ⊗ Exp(δθ), thesis 4.5.2).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from safemav.common import quat
+from safemav.common.vehicle import G
+
+from . import model as M
+from .params import NmpcParams
+from .rti import MultipleShootingRTI, QpOptions
+
+NX, NU = M.NX, M.NU
+# per-stage parameter vector layout
+I_R, I_Q, I_V, I_W, I_U = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13), slice(13, 17)
+I_WR, I_WQ, I_WV, I_WW, I_WU = slice(17, 20), slice(20, 23), slice(23, 26), slice(26, 29), slice(29, 33)
+I_DT, I_MASS, I_J = 33, 34, slice(35, 38)
+NP = 38
+
+
+def build_problem():
+    """CasADi functions of the quaternion NMPC (independent of parameter values: those are in p)."""
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    p = ca.SX.sym("p", NP)
+    dx = ca.SX.sym("dx", M.NDX)
+    x1 = ca.SX.sym("x1", NX)
+    dyn = ca.Function("dyn", [x, u, p], [M.ca_rk4(x, u, p[I_DT], p[I_MASS], p[I_J])])
+    q, qr = x[3:7], p[I_Q]
+    e_q = ca_vec(M.ca_qmul(M.ca_qconj(qr), q))                  # eq 4.3d (vector part)
+    C_BBr = M.ca_qmat(q).T @ M.ca_qmat(qr)
+    e_w = x[10:13] - C_BBr @ p[I_W]                              # eq 4.3c
+    e = ca.vertcat(x[0:3] - p[I_R], e_q, x[7:10] - p[I_V], e_w)  # eq 4.3a,b
+    w_x = ca.vertcat(p[I_WR], p[I_WQ], p[I_WV], p[I_WW])
+    stage = ca.Function("res", [x, u, p], [ca.vertcat(e, u - p[I_U]), ca.vertcat(w_x, p[I_WU])])
+    term = ca.Function("resN", [x, p], [e, w_x])
+    plus = ca.Function("plus", [x, dx], [M.ca_plus(x, dx)])
+    minus = ca.Function("minus", [x1, x], [M.ca_minus(x1, x)])
+    return dyn, stage, term, plus, minus
+
+
+def ca_vec(q):
+    return q[0:3]
+
+
+# ------------------------------------------------------------------ references and solutions
+
+def _qmul_rows(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    px, py, pz, pw = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([pw * qx + px * qw + py * qz - pz * qy, pw * qy - px * qz + py * qw + pz * qx,
+                     pw * qz + px * qy - py * qx + pz * qw, pw * qw - px * qx - py * qy - pz * qz], axis=-1)
+
+
+def limit_lead(q0: np.ndarray, q_ref: np.ndarray, max_lead_rad: float) -> np.ndarray:
+    """Rows of q_ref moved towards q0 so that no row is more than max_lead_rad from q0."""
+    q0c = np.array([-q0[0], -q0[1], -q0[2], q0[3]])
+    d = _qmul_rows(np.broadcast_to(q0c, q_ref.shape), q_ref)
+    d = np.where(d[:, 3:4] < 0, -d, d)
+    n = np.linalg.norm(d[:, :3], axis=1)
+    ang = 2.0 * np.arctan2(n, d[:, 3])
+    over = ang > max_lead_rad
+    if not np.any(over):
+        return q_ref
+    out = q_ref.copy()
+    axis = d[over, :3] / n[over, None]
+    h = 0.5 * max_lead_rad
+    dl = np.concatenate([axis * math.sin(h), np.full((axis.shape[0], 1), math.cos(h))], axis=1)
+    out[over] = _qmul_rows(np.broadcast_to(q0, dl.shape), dl)
+    return out
+
+
+@dataclass
+class NmpcReference:
+    """Full-state references over the horizon (world ENU / body FLU, SI).
+
+    r (N+1, 3) m, q (N+1, 4) xyzw, v (N+1, 3) m/s, w (N+1, 3) rad/s in the reference body frame,
+    u_ff (N, 4) feed-forward [M_B, T] (N m, N).
+    """
+    r: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    u_ff: np.ndarray
+
+    @staticmethod
+    def hover(r, yaw: float, params: NmpcParams) -> "NmpcReference":
+        N = params.horizon_steps
+        r = np.asarray(r, dtype=float).reshape(3)
+        return NmpcReference(r=np.tile(r, (N + 1, 1)), q=np.tile(quat.from_yaw(yaw), (N + 1, 1)),
+                             v=np.zeros((N + 1, 3)), w=np.zeros((N + 1, 3)),
+                             u_ff=np.tile([0.0, 0.0, 0.0, params.vehicle.hover_thrust_n], (N, 1)))
+
+    @staticmethod
+    def from_samples(t0: float, times, r, params: NmpcParams, q=None, v=None, w=None,
+                     u_ff=None) -> "NmpcReference":
+        """Interpolate a sampled trajectory (times (K,), r (K,3), optional q (K,4), v, w (K,3),
+        u_ff (K,4)) at the prediction grid t0 + [0, h0, h0+h1, ...]; held beyond the last sample.
+        Missing v is finite-differenced from r; missing q is level with zero yaw; missing w is 0;
+        missing u_ff is hover thrust tilted-free [0, 0, 0, m g]."""
+        times = np.asarray(times, dtype=float)
+        tg = t0 + np.concatenate([[0.0], np.cumsum(params.time_steps())])
+        r = np.asarray(r, dtype=float)
+
+        def lin(a):
+            a = np.asarray(a, dtype=float)
+            return np.stack([np.interp(tg, times, a[:, j]) for j in range(a.shape[1])], axis=1)
+
+        R = lin(r)
+        if v is None:
+            V = lin(np.gradient(r, times, axis=0)) if len(times) > 1 else np.zeros_like(R)
+        else:
+            V = lin(v)
+        if q is None:
+            Q = np.tile(quat.IDENTITY, (len(tg), 1))
+        else:
+            qa = np.asarray(q, dtype=float).copy()
+            for i in range(1, len(qa)):          # make the samples sign-continuous
+                if np.dot(qa[i], qa[i - 1]) < 0:
+                    qa[i] = -qa[i]
+            Q = lin(qa)
+            Q /= np.linalg.norm(Q, axis=1, keepdims=True)
+        W = np.zeros_like(R) if w is None else lin(w)
+        if u_ff is None:
+            UF = np.tile([0.0, 0.0, 0.0, params.vehicle.hover_thrust_n], (len(tg) - 1, 1))
+        else:
+            UF = lin(u_ff)[:-1]
+        return NmpcReference(R, Q, V, W, UF)
+
+    def check(self, N: int) -> str | None:
+        """None if well-formed for horizon N, else a short reason."""
+        for name, n, m in (("r", N + 1, 3), ("q", N + 1, 4), ("v", N + 1, 3), ("w", N + 1, 3),
+                           ("u_ff", N, 4)):
+            a = getattr(self, name, None)
+            if not isinstance(a, np.ndarray) or a.shape != (n, m):
+                return f"ref.{name} must have shape ({n}, {m})"
+            if not np.all(np.isfinite(a)):
+                return f"ref.{name} has NaN/Inf"
+        if np.any(np.linalg.norm(self.q, axis=1) < 0.5):
+            return "ref.q rows must be (near-)unit quaternions"
+        return None
+
+
+@dataclass
+class NmpcSolution:
+    u0: np.ndarray                 # (4,) [M_B, T] to apply now (inside [u_min, u_max])
+    X: np.ndarray                  # (N+1, 13) predicted states
+    U: np.ndarray                  # (N, 4) predicted inputs
+    status: str                    # "success", "max_iter", or the fallback reason
+    solve_time_ms: float           # wall time of solve() (process clock)
+    qp_iterations: int
+    cost: float                    # cost of eq 4.4a at the linearisation point
+    fallback: bool
+    t_lin_ms: float = 0.0          # stage linearisation (codegen) part
+    t_qp_ms: float = 0.0           # HPIPM part (incl. partial condensing)
+    consecutive_fallbacks: int = 0
+    times: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N+1,) grid times from now
+
+
+class Nmpc:
+    """Quaternion NMPC.  ``solve`` never raises on bad numbers; the constructor validates."""
+
+    def __init__(self, params: NmpcParams):
+        if not isinstance(params, NmpcParams):
+            raise TypeError("params must be an NmpcParams")
+        params.validate()
+        self.p = params
+        self.N = N = params.horizon_steps
+        s = params.solver
+        dyn, stage, term, plus, minus = build_problem()
+        self.rti = MultipleShootingRTI("safemav_nmpc_quat", dyn, stage, term, N, plus=plus, minus=minus,
+                                       qp=QpOptions(n_cond=s.n_cond, mode=s.qp_mode, iter_max=s.qp_iter_max,
+                                                    tol=s.qp_tol, mu0=s.qp_mu0, ric_alg=s.ric_alg))
+        self.build_info = self.rti.build
+        self.h = params.time_steps()
+        self.times = np.concatenate([[0.0], np.cumsum(self.h)])
+        self.lbu = np.ascontiguousarray(np.tile(params.u_min, (N, 1)), dtype=float)
+        self.ubu = np.ascontiguousarray(np.tile(params.u_max, (N, 1)), dtype=float)
+        self.u_min = np.array(params.u_min)
+        self.u_max = np.array(params.u_max)
+        w = params.weights
+        Pm = np.zeros((N + 1, NP))
+        Pm[:N, I_WR], Pm[:N, I_WQ], Pm[:N, I_WV], Pm[:N, I_WW], Pm[:N, I_WU] = \
+            w.q_r, w.q_q, w.q_v, w.q_w, w.r_u
+        Pm[N, I_WR], Pm[N, I_WQ], Pm[N, I_WV], Pm[N, I_WW] = w.qN_r, w.qN_q, w.qN_v, w.qN_w
+        Pm[:N, I_DT] = self.h
+        Pm[:, I_MASS] = params.vehicle.mass_kg
+        Pm[:, I_J] = params.vehicle.inertia_kgm2
+        self.P = Pm
+        self.u_hover = np.array([0.0, 0.0, 0.0, params.vehicle.hover_thrust_n])
+        self.X = np.zeros((N + 1, NX))
+        self.U = np.zeros((N, NU))
+        self._Xw = np.zeros_like(self.X)
+        self._Uw = np.zeros_like(self.U)
+        self.reset()
+
+    # ------------------------------------------------------------------ state handling
+    def reset(self) -> None:
+        """Forget the warm start (next solve starts from x0 held constant, U = u_ff)."""
+        self.initialized = False
+        self.have_solution = False
+        self.consecutive_fallbacks = 0
+        self.X[:] = 0.0
+        self.X[:, 6] = 1.0
+        self.U[:] = self.u_hover
+
+    def shift(self) -> None:
+        """Advance the stored trajectories by one control tick (dt_s) for the next warm start."""
+        if self.p.solver.warm_start == "keep":
+            return
+        if self.p.time_grid == "uniform":
+            self.X[:-1] = self.X[1:]
+            self.U[:-1] = self.U[1:]
+            # extend: hold the last input, propagate nothing (last state duplicated)
+            return
+        t_new = self.times + self.p.dt_s
+        Xn = np.stack([np.interp(t_new, self.times, self.X[:, j]) for j in range(NX)], axis=1)
+        Xn[:, 3:7] /= np.linalg.norm(Xn[:, 3:7], axis=1, keepdims=True)
+        tu = self.times[:-1]
+        Un = np.stack([np.interp(tu + self.p.dt_s, tu, self.U[:, j]) for j in range(NU)], axis=1)
+        self.X[:] = Xn
+        self.U[:] = Un
+
+    def _fallback(self, reason: str, t_start: float) -> NmpcSolution:
+        self.consecutive_fallbacks += 1
+        if self.have_solution:
+            self.shift()
+            u0 = np.clip(self.U[0], self.u_min, self.u_max)
+        else:
+            u0 = np.clip(self.u_hover, self.u_min, self.u_max)
+        return NmpcSolution(u0=u0.copy(), X=self.X.copy(), U=self.U.copy(), status=reason,
+                            solve_time_ms=(time.perf_counter() - t_start) * 1e3, qp_iterations=0,
+                            cost=float("nan"), fallback=True,
+                            consecutive_fallbacks=self.consecutive_fallbacks, times=self.times.copy())
+
+    # ------------------------------------------------------------------ main entry
+    def solve(self, x0, ref: NmpcReference) -> NmpcSolution:
+        t_start = time.perf_counter()
+        try:
+            x0 = np.asarray(x0, dtype=float)
+        except (TypeError, ValueError):
+            return self._fallback("bad_x0_type", t_start)
+        if x0.shape != (NX,):
+            return self._fallback(f"bad_x0_shape_{x0.shape}", t_start)
+        if not np.all(np.isfinite(x0)):
+            return self._fallback("x0_not_finite", t_start)
+        nq = float(np.linalg.norm(x0[3:7]))
+        if not (0.5 < nq < 1.5):
+            return self._fallback("x0_quaternion_not_unit", t_start)
+        if not isinstance(ref, NmpcReference):
+            return self._fallback("bad_ref_type", t_start)
+        why = ref.check(self.N)
+        if why is not None:
+            return self._fallback("bad_ref: " + why, t_start)
+        x0 = x0.copy()
+        x0[3:7] /= nq
+
+        P = self.P
+        P[:, I_R] = ref.r
+        P[:, I_Q] = limit_lead(x0[3:7], ref.q, self.p.max_q_lead_rad)
+        P[:, I_V] = ref.v
+        P[:, I_W] = ref.w
+        P[:-1, I_U] = ref.u_ff
+
+        Xw, Uw = self._Xw, self._Uw
+        if not self.initialized:
+            Xw[:] = x0
+            Uw[:] = np.clip(ref.u_ff, self.u_min, self.u_max)
+        else:
+            if self.have_solution:
+                self.shift()
+            Xw[:] = self.X
+            Uw[:] = self.U
+        info = self.rti.step(x0, Xw, Uw, P, self.lbu, self.ubu)
+        elapsed = (time.perf_counter() - t_start) * 1e3
+        if not info["ok"]:
+            return self._fallback_after_shift(f"solver_{info['status']}", t_start)
+        if not (np.all(np.isfinite(Uw)) and np.all(np.isfinite(Xw))):
+            return self._fallback_after_shift("solution_not_finite", t_start)
+        if elapsed > self.p.deadline_ms:
+            return self._fallback_after_shift(f"deadline_overrun_{elapsed:.1f}ms", t_start)
+        self.X[:] = Xw
+        self.U[:] = Uw
+        self.initialized = True
+        self.have_solution = True
+        self.consecutive_fallbacks = 0
+        u0 = np.clip(Uw[0], self.u_min, self.u_max)
+        return NmpcSolution(u0=u0, X=Xw.copy(), U=Uw.copy(), status=info["status"],
+                            solve_time_ms=(time.perf_counter() - t_start) * 1e3,
+                            qp_iterations=info["qp_iterations"], cost=info["cost"], fallback=False,
+                            t_lin_ms=info["t_lin_ms"], t_qp_ms=info["t_qp_ms"], times=self.times.copy())
+
+    def _fallback_after_shift(self, reason: str, t_start: float) -> NmpcSolution:
+        """The stored trajectories were already shifted for this tick: return them as they are."""
+        self.consecutive_fallbacks += 1
+        if self.have_solution:
+            u0 = np.clip(self.U[0], self.u_min, self.u_max)
+        else:
+            u0 = np.clip(self.u_hover, self.u_min, self.u_max)
+        return NmpcSolution(u0=u0.copy(), X=self.X.copy(), U=self.U.copy(), status=reason,
+                            solve_time_ms=(time.perf_counter() - t_start) * 1e3, qp_iterations=0,
+                            cost=float("nan"), fallback=True,
+                            consecutive_fallbacks=self.consecutive_fallbacks, times=self.times.copy())
+
+
+def hover_state(r=(0.0, 0.0, 0.0), yaw: float = 0.0) -> np.ndarray:
+    x = np.zeros(NX)
+    x[0:3] = r
+    x[3:7] = quat.from_yaw(yaw)
+    return x
+
+
+__all__ = ["Nmpc", "NmpcReference", "NmpcSolution", "build_problem", "limit_lead", "hover_state", "G"]

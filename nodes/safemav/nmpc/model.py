@@ -1,0 +1,125 @@
+"""Hexacopter rigid-body model of thesis eq 4.1 in CasADi (for the NMPC) and numpy (for plants).
+
+State x = [r_WB (3), q_WB xyzw (4), v_WB (3), w_B (3)] (13), input u = [M_B (3), T] (4).
+Tangent (error) state dx = [dr, dtheta, dv, dw] (12) with q = q_bar ⊗ Exp(dtheta) (thesis 4.5.2).
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from safemav.common.vehicle import G
+
+NX, NDX, NU = 13, 12, 4
+_EPS = 1e-24
+
+
+# ------------------------------------------------------------------ CasADi quaternion helpers
+
+def ca_qmul(p, q):
+    px, py, pz, pw = p[0], p[1], p[2], p[3]
+    qx, qy, qz, qw = q[0], q[1], q[2], q[3]
+    return ca.vertcat(pw * qx + px * qw + py * qz - pz * qy,
+                      pw * qy - px * qz + py * qw + pz * qx,
+                      pw * qz + px * qy - py * qx + pz * qw,
+                      pw * qw - px * qx - py * qy - pz * qz)
+
+
+def ca_qconj(q):
+    return ca.vertcat(-q[0], -q[1], -q[2], q[3])
+
+
+def ca_qmat(q):
+    x, y, z, w = q[0], q[1], q[2], q[3]
+    return ca.vertcat(
+        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
+        ca.horzcat(2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
+        ca.horzcat(2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)))
+
+
+def ca_qexp(th):
+    """Exp of a rotation vector, smooth at 0 (sinc written with a guarded norm)."""
+    a2 = ca.dot(th, th)
+    a = ca.sqrt(a2 + _EPS)
+    s = ca.if_else(a2 < 1e-12, 0.5 - a2 / 48.0, ca.sin(0.5 * a) / a)
+    c = ca.if_else(a2 < 1e-12, 1.0 - a2 / 8.0, ca.cos(0.5 * a))
+    return ca.vertcat(th * s, c)
+
+
+def ca_qlog(q):
+    """Log (rotation vector, angle in [0, pi]) of a unit quaternion, smooth at identity."""
+    sg = ca.if_else(q[3] < 0, -1.0, 1.0)
+    v = sg * q[0:3]
+    w = sg * q[3]
+    n2 = ca.dot(v, v)
+    n = ca.sqrt(n2 + _EPS)
+    f = ca.if_else(n2 < 1e-12, 2.0 / w, 2.0 * ca.atan2(n, w) / n)
+    return f * v
+
+
+def ca_plus(x, dx):
+    q = ca_qmul(x[3:7], ca_qexp(dx[3:6]))
+    return ca.vertcat(x[0:3] + dx[0:3], q, x[7:10] + dx[6:9], x[10:13] + dx[9:12])
+
+
+def ca_minus(x1, x0):
+    """x1 ⊟ x0 such that x0 ⊞ (x1 ⊟ x0) = x1."""
+    dth = ca_qlog(ca_qmul(ca_qconj(x0[3:7]), x1[3:7]))
+    return ca.vertcat(x1[0:3] - x0[0:3], dth, x1[7:10] - x0[7:10], x1[10:13] - x0[10:13])
+
+
+def ca_xdot(x, u, mass, J):
+    """Continuous dynamics eq 4.1 (J is the 3-vector of principal inertias)."""
+    q = x[3:7]
+    v = x[7:10]
+    w = x[10:13]
+    M = u[0:3]
+    T = u[3]
+    qdot = 0.5 * ca_qmul(q, ca.vertcat(w, 0))
+    C = ca_qmat(q)
+    vdot = C[:, 2] * (T / mass) + ca.DM([0, 0, -G])
+    Jw = ca.vertcat(J[0] * w[0], J[1] * w[1], J[2] * w[2])
+    wxJw = ca.cross(w, Jw)
+    wdot = ca.vertcat((M[0] - wxJw[0]) / J[0], (M[1] - wxJw[1]) / J[1], (M[2] - wxJw[2]) / J[2])
+    return ca.vertcat(v, qdot, vdot, wdot)
+
+
+def ca_rk4(x, u, dt, mass, J, steps: int = 1):
+    h = dt / steps
+    for _ in range(steps):
+        k1 = ca_xdot(x, u, mass, J)
+        k2 = ca_xdot(x + 0.5 * h * k1, u, mass, J)
+        k3 = ca_xdot(x + 0.5 * h * k2, u, mass, J)
+        k4 = ca_xdot(x + h * k3, u, mass, J)
+        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    q = x[3:7] / ca.sqrt(ca.dot(x[3:7], x[3:7]))
+    return ca.vertcat(x[0:3], q, x[7:13])
+
+
+# ------------------------------------------------------------------ numpy plant (closed loop)
+
+def xdot(x: np.ndarray, u: np.ndarray, mass: float, J: np.ndarray) -> np.ndarray:
+    """eq 4.1 with a full (3×3) or diagonal (3,) inertia; numpy, no allocation-heavy helpers."""
+    J = np.asarray(J, dtype=float)
+    Jm = np.diag(J) if J.ndim == 1 else J
+    qx, qy, qz, qw = x[3], x[4], x[5], x[6]
+    w = x[10:13]
+    wx, wy, wz = w
+    qdot = 0.5 * np.array([qw * wx + qy * wz - qz * wy,
+                           qw * wy - qx * wz + qz * wx,
+                           qw * wz + qx * wy - qy * wx,
+                           -qx * wx - qy * wy - qz * wz])
+    zb = np.array([2 * (qx * qz + qy * qw), 2 * (qy * qz - qx * qw), 1 - 2 * (qx * qx + qy * qy)])
+    vdot = zb * (u[3] / mass) + np.array([0.0, 0.0, -G])
+    wdot = np.linalg.solve(Jm, u[0:3] - np.cross(w, Jm @ w))
+    return np.concatenate([x[7:10], qdot, vdot, wdot])
+
+
+def rk4(x: np.ndarray, u: np.ndarray, dt: float, mass: float, J: np.ndarray) -> np.ndarray:
+    k1 = xdot(x, u, mass, J)
+    k2 = xdot(x + 0.5 * dt * k1, u, mass, J)
+    k3 = xdot(x + 0.5 * dt * k2, u, mass, J)
+    k4 = xdot(x + dt * k3, u, mass, J)
+    xn = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xn[3:7] /= np.linalg.norm(xn[3:7])
+    return xn
