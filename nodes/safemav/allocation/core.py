@@ -10,7 +10,8 @@ reversed, 0-based motors) and taking the cheapest one that honours the t_hyst hy
 a motor that changed direction less than t_hyst ago may not change again, unless no such
 pattern is within ``hyst_eps`` (weighted error) of the global optimum; the threshold is then
 halved ``hyst_levels`` times and finally dropped (thesis: "t_hyst can be iteratively
-decreased until a good solution is found").
+decreased until a good solution is found").  After t_hyst a reversal is still only taken if it
+lowers the cost by more than ``switch_margin`` (a band against needless reversals).
 
 Motor failures (``set_failed``) pin f_i = 0 and apply a strategy (thesis 4.6):
   * ``reverse_opposite`` (thesis default): only the motor opposite each failed one may reverse;
@@ -56,6 +57,8 @@ class AllocationParams:
                              doc="how many times t_hyst is halved before it is dropped")
     hyst_eps: float = param(1e-3, lo=0, assumed=True,
                             doc="accepted extra weighted error |Af-u|_W^2 of a hysteresis-held pattern")
+    switch_margin: float = param(2.5e-4, lo=0, assumed=True,
+                                 doc="cost a reversal must save once t_hyst has passed (hysteresis band)")
     drop_yaw_weight: float = param(1e-4, lo=0, assumed=True, doc="yaw weight once yaw is dropped")
     saturation_tol: float = param(1e-6, gt=0, assumed=True,
                                   doc="weighted error above which the result is flagged saturated")
@@ -208,7 +211,7 @@ class Allocator:
         ``rejected=True`` (before any valid call: zero thrust).
         """
         try:
-            uu = np.asarray(u, dtype=float).reshape(-1)
+            uu = np.asarray(u, dtype=float)
             tt = float(t)
             bad = uu.shape != (4,) or not math.isfinite(tt) or not np.isfinite(uu).all()
         except (TypeError, ValueError):
@@ -229,7 +232,7 @@ class Allocator:
         age = tt - self._t_change
         pick, level = qp.select_pattern(cost, err, F, PATTERN_DIRS, self._allowed, self._dir, age,
                                         p.vehicle.propulsion.t_hyst_s, p.hyst_levels, p.hyst_eps,
-                                        p.zero_thrust_n, 1e-9)
+                                        p.zero_thrust_n, 1e-9, p.switch_margin)
         if pick < 0:  # cannot happen (pattern 0 is always allowed); keep the last command
             self.n_rejected += 1
             return dataclasses.replace(self._last, rejected=True)
@@ -248,6 +251,6 @@ class Allocator:
             f=f, reversed=d.copy(), pattern=pattern_index(d), cost=float(cost[pick]),
             error_w=float(err[pick]), u_achieved=ua, saturated=bool(err[pick] > p.saturation_tol),
             rejected=False, hysteresis_level=int(level),
-            hysteresis_held=bool(cost[pick] > cost[best] * (1 + 1e-9) + 1e-12), converged=conv, t=tt)
+            hysteresis_held=bool(cost[pick] > cost[best] + 2e-9 * (1.0 + abs(cost[best]))), converged=conv, t=tt)
         self._last = res
         return res

@@ -188,7 +188,7 @@ def solve_patterns(u, W, Hs, Hinvs, AtWs, As, lam, lo, hi, allowed, F, cost, err
 
 
 @njit(cache=True)
-def select_pattern(cost, err, F, dirs, allowed, prev_dir, age, t_hyst, n_levels, eps, ztol, tie_rel):
+def select_pattern(cost, err, F, dirs, allowed, prev_dir, age, t_hyst, n_levels, eps, ztol, tie_rel, margin):
     """Cheapest pattern honouring the t_hyst hysteresis (thesis 4.5.3).
 
     A motor 'changes direction' in pattern p if its direction bit differs from prev_dir and its
@@ -196,7 +196,9 @@ def select_pattern(cost, err, F, dirs, allowed, prev_dir, age, t_hyst, n_levels,
     hysteresis level t_h only if age[i] >= t_h (time since its last reversal).  Levels t_hyst,
     t_hyst/2, ..., 0; the first level whose best pattern is within eps (weighted error) of the
     global optimum's error is accepted.  Ties (relative tie_rel) go to fewer changes, then
-    fewer reversed motors.  Returns (pattern, level).
+    fewer reversed motors.  Outside the lock, a pattern that reverses any motor must beat the
+    others by ``margin`` (cost units): a hysteresis band against needless reversals.
+    Returns (pattern, level).
     """
     P = cost.shape[0]
     nchg = np.zeros(P, np.int64)
@@ -230,14 +232,16 @@ def select_pattern(cost, err, F, dirs, allowed, prev_dir, age, t_hyst, n_levels,
         th = t_hyst * 0.5 ** lev if lev < n_levels else 0.0
         cmin = np.inf
         for p in range(P):
-            if allowed[p] and minage[p] >= th and cost[p] < cmin:
-                cmin = cost[p]
+            if allowed[p] and minage[p] >= th:
+                ce = cost[p] + (margin if nchg[p] > 0 else 0.0)
+                if ce < cmin:
+                    cmin = ce
         if cmin == np.inf:
             continue
         tol = tie_rel * (1.0 + abs(cmin))
         pick = -1
         for p in range(P):
-            if allowed[p] and minage[p] >= th and cost[p] <= cmin + tol:
+            if allowed[p] and minage[p] >= th and cost[p] + (margin if nchg[p] > 0 else 0.0) <= cmin + tol:
                 if pick < 0 or nchg[p] < nchg[pick] or (nchg[p] == nchg[pick] and nrev[p] < nrev[pick]):
                     pick = p
         if lev == n_levels or err[pick] - ebest <= eps:
