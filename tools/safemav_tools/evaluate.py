@@ -1,0 +1,272 @@
+"""Scenario metrics, plots and the summary table, computed from the supervisor's series.
+
+Series (numpy arrays, one row per message, column 0 = stamp in s):
+  gt      t, r_WB(3), q_WB(4), v_WB(3)        ground truth (evaluation only)
+  ref     t, r(3), q(4)                        first point of /reference
+  health  t, L(6), L_lo(6), L_hi(6), failed(6)
+  nmpc    t, solve_ms, fallback, deadline_missed, iterations, misses_total, fallbacks_total
+  alloc   (same columns as nmpc)
+  motors  t, thrust(6), reversed(6), failed(6)
+  mission [(t, state, reason)], events [(t, node, level, message)]
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from safemav.common import quat
+
+
+def _interp_rows(t_query, t, values):
+    if len(t) == 0:
+        return np.full((len(t_query), values.shape[1] if values.ndim > 1 else 1), np.nan)
+    idx = np.searchsorted(t, t_query, side="right") - 1
+    idx = np.clip(idx, 0, len(t) - 1)
+    return values[idx]
+
+
+def tracking(series, t0: float = -np.inf, t1: float = np.inf) -> dict:
+    gt, ref = series["gt"], series["ref"]
+    if len(gt) < 2 or len(ref) < 1:
+        return {}
+    m = (gt[:, 0] >= t0) & (gt[:, 0] <= t1) & (gt[:, 0] >= ref[0, 0])
+    if m.sum() < 2:
+        return {}
+    r = gt[m, 1:4]
+    rr = _interp_rows(gt[m, 0], ref[:, 0], ref[:, 1:4])
+    e = r - rr
+    n = np.linalg.norm(e, axis=1)
+    yaw_err = np.array([abs(_wrap(quat.yaw(a) - quat.yaw(b))) for a, b in
+                        zip(gt[m, 4:8], _interp_rows(gt[m, 0], ref[:, 0], ref[:, 4:8]))])
+    return {"position_rmse_m": float(np.sqrt(np.mean(n ** 2))), "position_max_err_m": float(n.max()),
+            "rmse_xyz_m": [float(x) for x in np.sqrt(np.mean(e ** 2, axis=0))],
+            "yaw_rmse_deg": float(np.degrees(np.sqrt(np.mean(yaw_err ** 2))))}
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def solver(series, key: str) -> dict:
+    s = series.get(key)
+    if s is None or len(s) == 0:
+        return {}
+    ms = s[:, 1]
+    return {f"{key}_solve_median_ms": float(np.median(ms)), f"{key}_solve_p99_ms": float(np.percentile(ms, 99)),
+            f"{key}_solve_max_ms": float(ms.max()), f"{key}_ticks": int(len(s)),
+            f"{key}_deadline_misses": int(s[:, 3].sum()), f"{key}_fallbacks": int(s[:, 2].sum())}
+
+
+def fault(series, sc: dict) -> dict:
+    f = sc.get("fault")
+    if not f:
+        return {}
+    motor = int(f["motor"]) - 1
+    t_f = float(f["at_s"])
+    h, gt, ref = series["health"], series["gt"], series["ref"]
+    out = {"failed_motor": motor + 1, "failure_time_s": t_f}
+    if len(h):
+        failed = h[:, 19:25] > 0.5
+        hit = np.nonzero(failed[:, motor] & (h[:, 0] >= t_f))[0]
+        out["detection_delay_s"] = float(h[hit[0], 0] - t_f) if len(hit) else None
+        others = [i for i in range(6) if i != motor]
+        fp_before = failed[h[:, 0] < t_f].any(axis=0)
+        out["false_positives"] = int(fp_before.sum() + failed[:, others].any(axis=0).sum() - fp_before[others].sum())
+    if len(gt) and len(ref):
+        before = gt[(gt[:, 0] < t_f) & (gt[:, 0] > t_f - 1.0)]
+        after = gt[(gt[:, 0] >= t_f) & (gt[:, 0] <= t_f + 3.0)]
+        if len(before) and len(after):
+            out["altitude_loss_m"] = float(max(0.0, before[:, 3].mean() - after[:, 3].min()))
+        # recovered: back within 0.2 m of the reference and yaw within 15 deg, and stays there ≥ 1 s
+        post = gt[gt[:, 0] >= t_f]
+        rr = _interp_rows(post[:, 0], ref[:, 0], ref[:, 1:8])
+        ok = (np.linalg.norm(post[:, 1:4] - rr[:, :3], axis=1) < 0.2) & \
+             (np.array([abs(_wrap(quat.yaw(a) - quat.yaw(b))) for a, b in zip(post[:, 4:8], rr[:, 3:7])]) < math.radians(15))
+        rec_t = None
+        win = 100  # 1 s at 100 Hz
+        for i in range(0, max(0, len(ok) - win)):
+            if ok[i:i + win].all():
+                rec_t = float(post[i, 0] - t_f)
+                break
+        out["recovered"] = rec_t is not None
+        out["recovery_time_s"] = rec_t
+        tr = tracking(series, t0=t_f + (rec_t or 3.0))
+        if tr:
+            out["post_failure_position_rmse_m"] = tr["position_rmse_m"]
+    return out
+
+
+def landed(series) -> dict:
+    gt = series["gt"]
+    if not len(gt):
+        return {}
+    last = gt[-1]
+    return {"final_altitude_m": float(last[3]), "final_speed_mps": float(np.linalg.norm(last[8:11])),
+            "landed": bool(last[3] < 0.15 and np.linalg.norm(last[8:11]) < 0.2)}
+
+
+def step(series, sc: dict) -> dict:
+    st = sc.get("step")
+    if not st:
+        return {}
+    t_s = float(st["at_s"])
+    goal = np.array(st["goal"][:3])
+    goal_yaw = float(st["goal"][3])
+    gt = series["gt"]
+    post = gt[gt[:, 0] >= t_s]
+    if len(post) < 10:
+        return {}
+    pe = np.linalg.norm(post[:, 1:4] - goal, axis=1)
+    ye = np.array([abs(_wrap(quat.yaw(q) - goal_yaw)) for q in post[:, 4:8]])
+    inside = (pe < 0.10) & (ye < math.radians(10))
+    settle = None
+    for i in range(len(inside)):
+        if inside[i:].all():
+            settle = float(post[i, 0] - t_s)
+            break
+    v = post[:, 8:11]
+    dt = np.diff(post[:, 0])
+    acc = np.linalg.norm(np.diff(v, axis=0), axis=1) / np.maximum(dt, 1e-6)
+    start = gt[gt[:, 0] < t_s][-1, 1:4] if (gt[:, 0] < t_s).any() else post[0, 1:4]
+    d = goal - start
+    proj = (post[:, 1:4] - start) @ d / max(np.dot(d, d), 1e-9)
+    return {"settle_time_s": settle, "max_accel_mps2": float(np.percentile(acc, 99.5)) if len(acc) else None,
+            "overshoot_m": float(max(0.0, (proj.max() - 1.0) * np.linalg.norm(d)))}
+
+
+def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
+    gt = series["gt"]
+    sim_t = float(gt[-1, 0] - gt[0, 0]) if len(gt) > 1 else 0.0
+    m = {"simulated_s": sim_t, "wall_s": float(wall_s), "real_time_factor": sim_t / wall_s if wall_s > 0 else 0.0}
+    settle = float(sc.get("evaluate_after_s", 0.0))
+    m.update(tracking(series, t0=settle))
+    m.update(solver(series, "nmpc"))
+    m.update(solver(series, "alloc"))
+    m.update(fault(series, sc))
+    m.update(step(series, sc))
+    if kind in ("showcase", "landing", "mission") or sc.get("end_state") == "Landed":
+        m.update(landed(series))
+    if kind == "hover":
+        tr = tracking(series, t0=settle)
+        m["hover_rmse_m"] = tr.get("position_rmse_m")
+    m["mission_states"] = [s for _, s, _ in series["mission"]]
+    m["events"] = [f"{t:.2f}s {n}: {msg}" for t, n, lvl, msg in series["events"]][:50]
+    m["passed"] = _passed(kind, m, sc)
+    return m
+
+
+def _passed(kind, m, sc) -> bool:
+    req = sc.get("require", {})
+    ok = True
+    for key, rule in req.items():
+        v = m.get(key)
+        if v is None:
+            ok = False
+        elif isinstance(rule, bool):
+            ok &= bool(v) == rule
+        elif isinstance(rule, (int, float)):
+            ok &= float(v) <= float(rule)
+    return bool(ok)
+
+
+# ---------------------------------------------------------------- plots and summary
+
+def plot(series, sc, out: Path) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    paths = []
+    gt, ref = series["gt"], series["ref"]
+    if len(gt):
+        fig, axs = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+        for i, lab in enumerate("xyz"):
+            axs[i].plot(gt[:, 0], gt[:, 1 + i], label=f"{lab} (truth)")
+            if len(ref):
+                axs[i].step(ref[:, 0], ref[:, 1 + i], "--", where="post", label=f"{lab} ref")
+            axs[i].set_ylabel(f"{lab} [m]")
+            axs[i].legend(loc="upper right", fontsize=8)
+        yaw = np.degrees([quat.yaw(q) for q in gt[:, 4:8]])
+        axs[3].plot(gt[:, 0], yaw, label="yaw")
+        if len(ref):
+            axs[3].step(ref[:, 0], np.degrees([quat.yaw(q) for q in ref[:, 4:8]]), "--", where="post", label="yaw ref")
+        axs[3].set_ylabel("yaw [deg]")
+        axs[3].set_xlabel("t [s]")
+        axs[3].legend(loc="upper right", fontsize=8)
+        if sc.get("fault"):
+            for a in axs:
+                a.axvline(float(sc["fault"]["at_s"]), color="r", lw=0.8)
+        fig.suptitle(f"{sc['_name']}: position and yaw vs reference")
+        fig.tight_layout()
+        p = out / "position.png"
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        paths.append(p)
+    h = series["health"]
+    if len(h):
+        fig, axs = plt.subplots(6, 1, figsize=(9, 9), sharex=True)
+        for i in range(6):
+            axs[i].fill_between(h[:, 0], h[:, 7 + i], h[:, 13 + i], alpha=0.3)
+            axs[i].plot(h[:, 0], h[:, 1 + i])
+            axs[i].axhline(0.5, color="k", lw=0.5, ls=":")
+            axs[i].set_ylim(-0.1, 1.2)
+            axs[i].set_ylabel(f"L(h{i + 1})")
+        axs[-1].set_xlabel("t [s]")
+        fig.suptitle("motor health L(h) ± 3σ (Fig 4.15 style)")
+        fig.tight_layout()
+        p = out / "motor_health.png"
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        paths.append(p)
+    mo = series["motors"]
+    if len(mo):
+        fig, ax = plt.subplots(figsize=(9, 4))
+        for i in range(6):
+            ax.plot(mo[:, 0], mo[:, 1 + i], label=f"f{i + 1}")
+        ax.set_ylabel("thrust [N]")
+        ax.set_xlabel("t [s]")
+        ax.legend(ncol=6, fontsize=8)
+        fig.tight_layout()
+        p = out / "motor_commands.png"
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def _fmt(v) -> str:
+    if isinstance(v, bool) or v is None:
+        return str(v)
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, list):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    return str(v)
+
+
+SUMMARY_KEYS = ["simulated_s", "real_time_factor", "hover_rmse_m", "position_rmse_m", "position_max_err_m",
+                "settle_time_s", "max_accel_mps2", "overshoot_m", "detection_delay_s", "altitude_loss_m",
+                "recovered", "recovery_time_s", "false_positives", "post_failure_position_rmse_m", "landed",
+                "nmpc_solve_median_ms", "nmpc_solve_p99_ms", "nmpc_deadline_misses", "nmpc_fallbacks",
+                "alloc_solve_median_ms", "alloc_solve_p99_ms"]
+
+
+def print_summary(doc: dict, plots, mcap, out: Path) -> None:
+    m = doc["metrics"]
+    rows = [(k, _fmt(m[k])) for k in SUMMARY_KEYS if k in m]
+    w = max([len(k) for k, _ in rows] + [10])
+    print(f"\n{doc['scenario']} (seed {doc['seed']}): {'completed' if doc['completed'] else 'NOT completed'}"
+          f"{'' if m.get('passed', True) else ' — requirements NOT met'}")
+    print(f"  {'metric':<{w}}  value")
+    print(f"  {'-' * w}  {'-' * 12}")
+    for k, v in rows:
+        print(f"  {k:<{w}}  {v}")
+    if m.get("failure"):
+        print(f"  failure: {m['failure']}")
+    print(f"  metrics: {out / 'metrics.json'}")
+    for p in plots:
+        print(f"  plot:    {p}")
+    if mcap:
+        print(f"  MCAP:    {mcap}")
+        print(f"           open it with: safemav report {mcap} --out {out / 'report'}   (or Foxglove Studio)")

@@ -1,0 +1,183 @@
+"""Graph launcher: which nodes run, with which parameters, in which processes — all data.
+
+A *graph* file (``params/graphs/NAME.yaml``) lists processes and their nodes::
+
+    description: onboard graph + simulator
+    params: [vehicles/hex_bidir.yaml]          # files every node reads (relative to params/)
+    processes:
+      - name: sim
+        nodes:
+          - {name: sim, class: safemav.sim.node:SimNode, params: [sim/default.yaml]}
+      - name: onboard
+        nodes:
+          - {name: estimation, class: safemav.estimation.node:EstimationNode}
+
+Every node's parameters are validated here, before anything starts, so a bad file stops the launch
+with one line naming the file, the key, the value and what is allowed.  ``compose`` puts every node
+in one process (one executor); ``isolate`` gives every node its own process; the default follows the
+file.  Each process is ``python -m safemav_tools.process SPEC.json``.  Shutdown: SIGTERM to the
+processes in reverse order, wait, then SIGKILL what is left; nothing stays behind.
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+from safemav.common import params as P
+
+from . import PARAMS
+
+
+class LaunchError(RuntimeError):
+    pass
+
+
+@dataclasses.dataclass
+class NodeSpec:
+    name: str
+    cls: str
+    overrides: dict
+    files: list
+
+
+@dataclasses.dataclass
+class ProcessSpec:
+    name: str
+    nodes: list
+    use_sim_time: bool = False
+
+
+def resolve_file(name: str | Path) -> Path:
+    p = Path(name)
+    for cand in (p, PARAMS / p, PARAMS / f"{p}.yaml"):
+        if cand.is_file():
+            return cand.resolve()
+    raise LaunchError(f"{name}: no such parameter file (looked in {PARAMS})")
+
+
+def import_class(path: str):
+    mod, _, attr = path.partition(":")
+    try:
+        return getattr(importlib.import_module(mod), attr)
+    except (ImportError, AttributeError) as e:
+        raise LaunchError(f"cannot import node class {path}: {e}") from None
+
+
+def load_graph(name: str) -> dict:
+    path = resolve_file(Path("graphs") / f"{name}.yaml") if not str(name).endswith(".yaml") else resolve_file(name)
+    doc = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(doc.get("processes"), list) or not doc["processes"]:
+        raise LaunchError(f"{path}: processes: must be a non-empty list")
+    doc["_path"] = str(path)
+    return doc
+
+
+def resolve(graph: dict, extra_files=(), sets=(), mode: str = "file", use_sim_time: bool = False,
+            only: set | None = None) -> list[ProcessSpec]:
+    """Validate every node's parameters and return the processes to start."""
+    common = [resolve_file(f) for f in graph.get("params", [])]
+    extra = [resolve_file(f) for f in extra_files]
+    procs: list[ProcessSpec] = []
+    for proc in graph["processes"]:
+        nodes = []
+        for n in proc.get("nodes", []):
+            if only is not None and n["name"] not in only:
+                continue
+            files = common + [resolve_file(f) for f in n.get("params", [])] + extra
+            cls = import_class(n["class"])
+            schema = getattr(cls, "schema", None)
+            flat = P.collect(files, n["name"], sets)
+            if schema is not None:
+                obj = P.build(schema, flat)           # raises ParamError (one line)
+                overrides = P.to_flat(obj)
+            else:
+                overrides = {k: v for k, (v, _) in flat.items()}
+            overrides["use_sim_time"] = bool(use_sim_time and n.get("sim_time", True))
+            nodes.append(NodeSpec(n["name"], n["class"], overrides, [str(f) for f in files]))
+        if nodes:
+            procs.append(ProcessSpec(proc["name"], nodes, use_sim_time))
+    for expr in sets:
+        node, _, _ = P.parse_set(expr)
+        if node != "*" and not any(ns.name == node for p in procs for ns in p.nodes):
+            raise P.ParamError("--set", expr, None,
+                               f"no node named {node!r} in this graph (nodes: "
+                               f"{', '.join(ns.name for p in procs for ns in p.nodes)})")
+    if mode == "compose":
+        procs = [ProcessSpec("composed", [n for p in procs for n in p.nodes], use_sim_time)]
+    elif mode == "isolate":
+        procs = [ProcessSpec(n.name, [n], use_sim_time) for p in procs for n in p.nodes]
+    return procs
+
+
+class Launcher:
+    """Starts process specs as children, watches them, stops them in order."""
+
+    def __init__(self, procs: list[ProcessSpec], env: dict | None = None, log_dir: Path | None = None):
+        self.procs = procs
+        self.env = dict(os.environ if env is None else env)
+        self.children: list[tuple[ProcessSpec, subprocess.Popen]] = []
+        self.log_dir = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="safemav-logs-"))
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self._tmp = tempfile.TemporaryDirectory(prefix="safemav-spec-")
+
+    def start(self) -> None:
+        for spec in self.procs:
+            path = Path(self._tmp.name) / f"{spec.name}.json"
+            path.write_text(json.dumps(dataclasses.asdict(spec)))
+            log = open(self.log_dir / f"{spec.name}.log", "wb")
+            child = subprocess.Popen([sys.executable, "-m", "safemav_tools.process", str(path)],
+                                     env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                     start_new_session=True)
+            log.close()
+            self.children.append((spec, child))
+
+    def dead(self) -> list[tuple[str, int]]:
+        return [(s.name, c.returncode) for s, c in self.children if c.poll() is not None]
+
+    def log_tail(self, name: str, lines: int = 15) -> str:
+        p = self.log_dir / f"{name}.log"
+        try:
+            return "\n".join(p.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+    def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
+        """SIGTERM in reverse start order, wait, SIGKILL leftovers. Returns exit codes."""
+        codes = {}
+        for spec, child in reversed(self.children):
+            if child.poll() is None:
+                try:
+                    os.killpg(child.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        end = time.monotonic() + timeout_s
+        for spec, child in reversed(self.children):
+            try:
+                child.wait(timeout=max(0.1, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(child.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                child.wait()
+                codes[spec.name] = -9
+                continue
+            codes[spec.name] = child.returncode
+        # any grandchild left in a process group goes too
+        for _, child in self.children:
+            try:
+                os.killpg(child.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        self._tmp.cleanup()
+        return codes

@@ -1,0 +1,77 @@
+"""One launcher process: builds its nodes from a spec file, spins them in one executor.
+
+Shutdown order on SIGTERM/SIGINT: stop flag → executor stops spinning → each node's ``close()`` →
+executor shutdown → nodes destroyed → rclpy shutdown; exit 0.  (rclpy 7.1.6's
+``Executor.shutdown()`` does not wait for running callbacks, hence the stop flag first.)
+"""
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+import traceback
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    spec = json.loads(open(argv[0]).read())
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from safemav.common import params as P
+    from safemav_tools.launch import import_class
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    rclpy.init(args=["safemav"])
+    ex = SingleThreadedExecutor()
+    nodes = []
+    code = 0
+    try:
+        for ns in spec["nodes"]:
+            cls = import_class(ns["cls"])
+            try:
+                node = cls(overrides=ns["overrides"]) if getattr(cls, "schema", None) is not None or \
+                    _takes_overrides(cls) else cls()
+            except P.ParamError as e:
+                print(f"safemav: {e}", file=sys.stderr, flush=True)
+                return 2
+            if node.get_name() != ns["name"]:
+                node.get_logger().info(f"running as {node.get_name()} (graph name {ns['name']})")
+            nodes.append(node)
+            ex.add_node(node)
+        print(f"process {spec['name']}: {len(nodes)} node(s) up: {', '.join(n.get_name() for n in nodes)}",
+              flush=True)
+        while not stop.is_set() and rclpy.ok():
+            ex.spin_once(timeout_sec=0.05)
+    except Exception:
+        traceback.print_exc()
+        code = 1
+    finally:
+        for n in reversed(nodes):
+            close = getattr(n, "close", None)
+            if close:
+                try:
+                    close()
+                except Exception:
+                    traceback.print_exc()
+        ex.shutdown(timeout_sec=2.0)
+        for n in reversed(nodes):
+            n.destroy_node()
+        rclpy.try_shutdown()
+    print(f"process {spec['name']}: stopped", flush=True)
+    return code
+
+
+def _takes_overrides(cls) -> bool:
+    import inspect
+    try:
+        return "overrides" in inspect.signature(cls).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+if __name__ == "__main__":
+    sys.exit(main())

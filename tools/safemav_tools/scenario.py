@@ -1,0 +1,179 @@
+"""``safemav sim SCENARIO``: run a graph in the simulator, watch it, evaluate it.
+
+A scenario file (``params/scenarios/NAME.yaml``)::
+
+    description: hover for 20 s
+    graph: sim_nmpc                 # params/graphs/sim_nmpc.yaml
+    params: [missions/hover.yaml]   # extra parameter files (relative to params/)
+    set: ["sim.wind.steady_mps=[1,0,0]"]
+    duration_s: 20
+    end_state: Landed               # optional: stop when the mission reaches this state
+    evaluate: hover                 # metrics function in safemav_tools.evaluate
+
+Output: ``OUT/metrics.json`` = ``{"scenario", "seed", "completed", "metrics": {...}}``, plots
+(PNG), the MCAP recording, and the process logs in ``OUT/logs/``.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import sys
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+import yaml
+
+from safemav.common import params as P
+
+from . import PARAMS, ROOT
+from .launch import LaunchError, Launcher, load_graph, resolve, resolve_file
+
+
+def list_scenarios():
+    out = []
+    for f in sorted((PARAMS / "scenarios").glob("*.yaml")):
+        doc = yaml.safe_load(f.read_text()) or {}
+        out.append((f.stem, doc.get("description", "")))
+    return out
+
+
+def load_scenario(name: str) -> dict:
+    path = resolve_file(Path("scenarios") / f"{name}.yaml") if not name.endswith(".yaml") else resolve_file(name)
+    doc = yaml.safe_load(path.read_text()) or {}
+    for key in ("graph", "duration_s"):
+        if key not in doc:
+            raise LaunchError(f"{path}: {key}: missing")
+    doc["_name"] = path.stem
+    return doc
+
+
+def run_scenario(args) -> int:
+    try:
+        sc = load_scenario(args.scenario)
+    except LaunchError as e:
+        print(f"safemav: {e}", file=sys.stderr)
+        known = ", ".join(n for n, _ in list_scenarios())
+        print(f"safemav: known scenarios: {known}", file=sys.stderr)
+        return 2
+    name = sc["_name"]
+    duration = float(args.duration if args.duration is not None else sc["duration_s"])
+    out = Path(args.out) if args.out else ROOT / "runs" / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
+    out.mkdir(parents=True, exist_ok=True)
+    real = args.mavlink is not None
+    sets = list(sc.get("set", [])) + list(args.sets)
+    graph_name = sc.get("real_graph", "real") if real else sc["graph"]
+    extra_files = list(sc.get("params", [])) + list(args.params)
+    try:
+        graph = load_graph(graph_name)
+        node_names = {n["name"] for p in graph["processes"] for n in p.get("nodes", [])}
+        auto = []
+        if "sim" in node_names:
+            auto += [f"sim.seed={args.seed}", f"sim.lockstep={'false' if args.realtime else 'true'}"]
+        if "recorder" in node_names:
+            auto += [f"recorder.path={out / 'flight.mcap'}"]
+        if real and "mavlink" in node_names:
+            auto += [f"mavlink.url={args.mavlink}"]
+        only = None
+        if args.no_record:
+            only = node_names - {"recorder"}
+        procs = resolve(graph, extra_files, auto + sets, mode=args.mode, use_sim_time=not real, only=only)
+    except (LaunchError, P.ParamError) as e:
+        print(f"safemav: {e}", file=sys.stderr)
+        return 2
+
+    env = dict(os.environ)
+    if "ROS_DOMAIN_ID" not in env:
+        env["ROS_DOMAIN_ID"] = str(random.randint(1, 100))  # a run does not hear other runs
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+
+    from .supervisor import Supervisor
+    launcher = Launcher(procs, env=env, log_dir=out / "logs")
+    sup = Supervisor(use_sim_time=not real, domain_id=int(env["ROS_DOMAIN_ID"]))
+    print(f"safemav: scenario {name} (seed {args.seed}, {duration:g} s simulated) → {out}")
+    for p in procs:
+        print(f"  process {p.name:<10} {', '.join(n.name for n in p.nodes)}")
+    t_wall0 = time.monotonic()
+    interrupted = threading.Event()
+    import signal
+    old_int = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
+    old_term = signal.signal(signal.SIGTERM, lambda *_: interrupted.set())
+    failure = None
+    try:
+        launcher.start()
+        wall_limit = float(sc.get("wall_limit_s", 60 + 30 * duration))
+        end_state = sc.get("end_state")
+        last_print = 0.0
+        while True:
+            sup.spin(0.05)
+            dead = launcher.dead()
+            if dead:
+                nm, code = dead[0]
+                failure = f"process {nm} exited with code {code}"
+                print(f"\nsafemav: {failure}; its log ends with:\n{launcher.log_tail(nm)}", file=sys.stderr)
+                break
+            if interrupted.is_set():
+                failure = "interrupted"
+                break
+            t = sup.sim_time()
+            if t >= duration:
+                break
+            if end_state and sup.mission_state == end_state and sup.time_in_state() >= float(sc.get("end_hold_s", 2.0)):
+                break
+            w = time.monotonic() - t_wall0
+            if w > wall_limit:
+                failure = f"wall-clock limit {wall_limit:.0f} s reached at t = {t:.1f} s"
+                break
+            if not args.quiet and w - last_print > 1.0:
+                last_print = w
+                sys.stdout.write("\r" + sup.progress_line(duration, w) + " " * 4)
+                sys.stdout.flush()
+    finally:
+        codes = launcher.stop()
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+    wall = time.monotonic() - t_wall0
+    if not args.quiet:
+        sys.stdout.write("\r" + sup.progress_line(duration, wall) + "\n")
+    bad_exits = {k: v for k, v in codes.items() if v not in (0,)}
+    completed = failure is None and not bad_exits
+
+    from . import evaluate
+    series = sup.series()
+    sup.close()
+    try:
+        metrics = evaluate.evaluate(sc.get("evaluate", "generic"), series, sc, wall_s=wall)
+    except Exception as e:  # an evaluation bug must not hide the run's outcome
+        metrics = {"evaluation_error": repr(e)}
+        completed = False
+    metrics["process_exit_codes"] = codes
+    if failure:
+        metrics["failure"] = failure
+    mcap = out / "flight.mcap"
+    doc = {"scenario": name, "seed": args.seed, "completed": completed, "metrics": metrics}
+    (out / "metrics.json").write_text(json.dumps(doc, indent=2, default=_jsonable))
+    try:
+        plots = evaluate.plot(series, sc, out)
+    except Exception as e:
+        plots = []
+        print(f"safemav: plotting failed: {e!r}", file=sys.stderr)
+    evaluate.print_summary(doc, plots, mcap if mcap.exists() else None, out)
+    return 0 if completed and metrics.get("passed", True) else 1
+
+
+def _jsonable(o):
+    try:
+        import numpy as np
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+    except ImportError:
+        pass
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return str(o)

@@ -1,0 +1,159 @@
+"""The launcher's own node: follows the run (clock, mission, state, health, solver statistics) for the
+progress line and keeps the series the scenario is evaluated on (evaluation data only)."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+
+class Supervisor:
+    def __init__(self, use_sim_time: bool, domain_id: int):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from nav_msgs.msg import Odometry
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
+        from rosgraph_msgs.msg import Clock
+        from safemav_interfaces.msg import (FcuState, MissionState, MotorCommands, MotorHealth,
+                                            SolverStats)
+        from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+        from safemav.common import topics as T
+        from safemav.common.rosnode import QOS_LATCHED, QOS_STREAM
+
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id)
+        self.node = Node("supervisor", context=self.ctx,
+                         parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.t_clock = 0.0
+        self.mission_state = ""
+        self.mission_reason = ""
+        self._state_since = 0.0
+        self.s = {k: [] for k in ("gt", "ref", "health", "nmpc", "alloc", "mission", "events", "fcu", "motors",
+                                  "odom")}
+        self._last_gt = None
+        self._last_ref = None
+        n = self.node
+        n.create_subscription(Clock, T.CLOCK, self._on_clock, 10)
+        n.create_subscription(Odometry, T.GROUND_TRUTH, self._on_gt, QOS_STREAM)
+        n.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
+        n.create_subscription(MultiDOFJointTrajectory, T.REFERENCE, self._on_ref, QOS_STREAM)
+        n.create_subscription(MotorHealth, T.MOTOR_HEALTH, self._on_health, QOS_STREAM)
+        n.create_subscription(SolverStats, T.NMPC_STATS, lambda m: self._on_stats("nmpc", m), QOS_STREAM)
+        n.create_subscription(SolverStats, T.ALLOCATION_STATS, lambda m: self._on_stats("alloc", m), QOS_STREAM)
+        n.create_subscription(MissionState, T.MISSION_STATE, self._on_mission, QOS_LATCHED)
+        n.create_subscription(DiagnosticArray, T.DIAGNOSTICS, self._on_diag, 100)
+        n.create_subscription(FcuState, T.FCU_STATE, self._on_fcu, QOS_LATCHED)
+        n.create_subscription(MotorCommands, T.MOTOR_COMMANDS, self._on_motors, QOS_STREAM)
+        self._odom_n = 0
+
+    # ------------------------------------------------------------------ callbacks
+    def _now(self) -> float:
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def _on_clock(self, m):
+        self.t_clock = m.clock.sec + 1e-9 * m.clock.nanosec
+
+    def _on_gt(self, m):
+        p, q, v = m.pose.pose.position, m.pose.pose.orientation, m.twist.twist.linear
+        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        row = (t, p.x, p.y, p.z, q.x, q.y, q.z, q.w, v.x, v.y, v.z)
+        self._last_gt = row
+        self.s["gt"].append(row)
+
+    def _on_odom(self, m):
+        self._odom_n += 1
+        if self._odom_n % 4:        # 400 Hz → 100 Hz is plenty for evaluation
+            return
+        p, q = m.pose.pose.position, m.pose.pose.orientation
+        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        self.s["odom"].append((t, p.x, p.y, p.z, q.x, q.y, q.z, q.w))
+
+    def _on_ref(self, m):
+        if not m.points or not m.points[0].transforms:
+            return
+        tr = m.points[0].transforms[0]
+        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        row = (t, tr.translation.x, tr.translation.y, tr.translation.z,
+               tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w)
+        self._last_ref = row
+        self.s["ref"].append(row)
+
+    def _on_health(self, m):
+        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        self.s["health"].append((t, *m.health, *m.health_lower, *m.health_upper, *[float(f) for f in m.failed]))
+
+    def _on_stats(self, key, m):
+        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        self.s[key].append((t, m.solve_time_ms, float(m.fallback), float(m.deadline_missed), float(m.iterations),
+                            float(m.deadline_misses), float(m.fallbacks)))
+
+    def _on_mission(self, m):
+        if m.state != self.mission_state:
+            self._state_since = self._now()
+            self.s["mission"].append((self._now(), m.state, m.reason))
+        self.mission_state, self.mission_reason = m.state, m.reason
+
+    def _on_diag(self, m):
+        for st in m.status:
+            if st.name.endswith("/event"):
+                t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+                self.s["events"].append((t, st.name[:-6], int.from_bytes(st.level, "little")
+                                         if isinstance(st.level, bytes) else int(st.level), st.message))
+
+    def _on_fcu(self, m):
+        self.s["fcu"].append((self._now(), m.connected, m.armed, m.mode))
+
+    def _on_motors(self, m):
+        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        self.s["motors"].append((t, *m.thrust_n, *[float(r) for r in m.reversed], *[float(f) for f in m.failed]))
+
+    # ------------------------------------------------------------------ API
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=max(0.0, min(0.01, end - time.monotonic())))
+
+    def sim_time(self) -> float:
+        return max(self.t_clock, self._now() if self.t_clock == 0.0 else self.t_clock)
+
+    def time_in_state(self) -> float:
+        return self._now() - self._state_since
+
+    def progress_line(self, duration: float, wall: float) -> str:
+        t = self.t_clock
+        bar_n = 24
+        frac = min(1.0, t / duration) if duration > 0 else 0.0
+        bar = "#" * int(frac * bar_n) + "." * (bar_n - int(frac * bar_n))
+        err = ""
+        if self._last_gt is not None and self._last_ref is not None:
+            e = math.dist(self._last_gt[1:4], self._last_ref[1:4])
+            err = f" err {e:5.2f} m"
+        pos = ""
+        if self._last_gt is not None:
+            pos = f" z {self._last_gt[3]:5.2f} m"
+        rtf = f" {t / wall:4.1f}x" if wall > 0 else ""
+        failed = ""
+        if self.s["health"]:
+            f = self.s["health"][-1][19:25]
+            failed = " failed " + ",".join(str(i + 1) for i, x in enumerate(f) if x > 0.5) if any(x > 0.5 for x in f) else ""
+        return f"[{bar}] t {t:6.1f}/{duration:g} s {self.mission_state or '-':<9}{pos}{err}{rtf}{failed}"
+
+    def series(self) -> dict:
+        out = {}
+        for k, rows in self.s.items():
+            if k in ("mission", "events", "fcu"):
+                out[k] = list(rows)
+            else:
+                out[k] = np.array(rows, dtype=float) if rows else np.zeros((0, 1))
+        return out
+
+    def close(self) -> None:
+        self.ex.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
