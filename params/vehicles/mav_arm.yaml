@@ -1,0 +1,86 @@
+# Aerial manipulator of Chapter 5 (hexacopter + sideways-mounted delta arm): propulsion system #1.
+# Controller model = Table 5.1 (the arm's own parameters live with the arm node).
+# Load with: safemav.common.params.load(safemav.sim.schema.SimConfig, [this file], "sim")
+/**:
+  ros__parameters:
+    vehicle:
+      name: mav_arm
+      mass_kg: 2.6                         # Table 5.1
+      inertia_kgm2: [0.042, 0.054, 0.110]  # Table 5.1 (violates the triangle inequality; controllers keep it)
+      arm_length_m: 0.275                  # ASSUMED: 0.55 m wide frame (Fig 2.1)
+      propulsion:
+        k_T_pos: 1.1090e-5                 # Table 2.1, system #1
+        k_M_pos: 1.5864e-2                 # Table 5.1 / 2.1
+        k_T_neg: 1.1090e-5                 # unused (not bidirectional); schema needs > 0
+        k_M_neg: 1.5864e-2                 # unused
+        f_min_pos: 0.0
+        f_max_pos: 7.8                     # ASSUMED: ~800 g per rotor for this kit on 4S
+        f_min_neg: 0.0                     # bidirectional mode disabled (5.7)
+        f_max_neg: 0.0
+        bidirectional: false
+        t_hyst_s: 0.1
+        # ASSUMED: eq 2.9 curves; Fig 2.8 shows them without numbers
+        pwm_voltages_v: [13.2, 14.0, 14.8, 15.6, 16.4, 16.8]
+        pwm_a2: [-198.0, -210.0, -222.0, -234.0, -246.0, -252.0]
+        pwm_a1: [990.0, 1050.0, 1110.0, 1170.0, 1230.0, 1260.0]
+        pwm_a0: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+sim:
+  ros__parameters:
+    plant:
+      mass_scale: 1.0
+      inertia_kgm2: [0.045, 0.056, 0.098]  # ASSUMED: physical tensor close to Table 5.1 (Jz < Jx + Jy)
+      inertia_products_kgm2: [0.0, 0.0, 0.0]
+      com_offset_m: [0.0, 0.0, 0.0]
+      rotor_height_m: 0.03                 # ASSUMED: rotor plane 3 cm above the CoM
+      k_T_scale: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+      k_M_scale: 1.0
+      seed: 0
+      motors:
+        tau_up_s: 0.030                    # ASSUMED: ~30 ms first-order spin-up
+        tau_down_s: 0.045                  # ASSUMED: no active braking
+        tau_reverse_s: 0.120               # ASSUMED: "significantly slower" direction change (4.5.3)
+        omega_stall_radps: 60.0            # ASSUMED
+        restart_delay_s: 0.05              # ASSUMED: sensorless ESC restart after a reversal
+        rotor_inertia_kgm2: 6.0e-5         # ASSUMED: 9.4 in DJI prop + motor bell
+      drag:
+        rotor_drag_coeff: 8.0e-5           # ASSUMED: ~0.27 N/(m/s) total at hover speed
+        body_cda_m2: [0.05, 0.06, 0.09]    # ASSUMED: arm adds side area
+        air_density_kgm3: 1.225
+      battery:
+        cells: 4                           # ASSUMED: 4S (eq 2.9 table spans 13.2-16.8 V)
+        capacity_mah: 6000.0               # ASSUMED: heavier platform, larger pack
+        soc_init: 1.0
+        r0_ohm: 0.025                      # ASSUMED
+        r1_ohm: 0.012                      # ASSUMED
+        c1_farad: 1500.0                   # ASSUMED
+        drive_efficiency: 0.72             # ASSUMED
+        avionics_power_w: 45.0             # ASSUMED: NUC < 40 W (2.2.1) + PixRacer + sensors
+      wind:
+        steady_mps: [0.0, 0.0, 0.0]        # indoor (Vicon) flights
+        gust_sigma_mps: [0.0, 0.0, 0.0]
+        gust_length_m: [30.0, 30.0, 10.0]  # ASSUMED
+      imu:
+        enabled: true
+        rate_hz: 400.0                     # thesis: IMU at 400 Hz
+        acc_noise_density: 2.0e-2          # ASSUMED (incl. vibration)
+        gyro_noise_density: 1.0e-3         # ASSUMED
+        acc_bias_rw: 1.0e-3                # ASSUMED
+        gyro_bias_rw: 2.0e-5               # ASSUMED
+        acc_bias_tau_s: 3600.0             # ASSUMED
+        acc_bias_init_sigma: 0.05          # ASSUMED
+        gyro_bias_init_sigma: 0.005        # ASSUMED
+      mocap:
+        enabled: true
+        rate_hz: 100.0                     # thesis: mocap 100 Hz
+        latency_s: 0.008                   # ASSUMED: Vicon + network
+        pos_noise_m: 5.0e-4                # ASSUMED
+        att_noise_rad: 2.0e-3              # ASSUMED
+        r_BV_m: [0.0, 0.0, 0.0]
+        q_BV: [0.0, 0.0, 0.0, 1.0]
+      ground:
+        enabled: true
+        z_m: 0.0
+        gear_height_m: 0.10                # ASSUMED: CoM 10 cm above the ground when landed
+        crash_speed_mps: 2.5               # ASSUMED
+        init_xy_m: [0.0, 0.0]
+        init_yaw_rad: 0.0
