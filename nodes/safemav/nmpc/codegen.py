@@ -67,16 +67,20 @@ def generate_c(name: str, functions: list[ca.Function]) -> tuple[str, str]:
 
 
 def build(name: str, functions: list[ca.Function], extra_source: str = "",
-          libs: tuple[str, ...] = (), include_casadi: bool = False) -> BuildInfo:
+          libs: tuple[str, ...] = (), include_casadi: bool = False,
+          lib_dir: str | Path | None = None, include_dirs: tuple = ()) -> BuildInfo:
     """Compile ``functions`` (+ ``extra_source``, which may ``#include "<name>.h"``) to a .so."""
     global COMPILE_COUNT
     src, hdr = generate_c(name, functions)
     cdir = casadi_dir()
     flags = list(CFLAGS)
     link = []
-    if include_casadi or libs:
+    flags += [f"-I{d}" for d in include_dirs]
+    if include_casadi:
         flags += [f"-I{cdir / 'include'}"]
-        link = [f"-L{cdir}", f"-Wl,-rpath,{cdir}"] + [f"-l{lib}" for lib in libs]
+    if libs:
+        ldir = Path(lib_dir).resolve() if lib_dir else cdir
+        link = [f"-L{ldir}", f"-Wl,-rpath,{ldir}"] + [f"-l{lib}" for lib in libs]
     h = hashlib.sha256()
     for part in (src, hdr, extra_source, " ".join(flags + link), ca.__version__, name):
         h.update(part.encode())

@@ -16,6 +16,7 @@ import numpy as np
 from safemav.common import quat
 from safemav.common.vehicle import G
 
+from . import backend
 from . import model as M
 from .params import NmpcParams
 from .rti import MultipleShootingRTI, QpOptions
@@ -178,10 +179,15 @@ class Nmpc:
         self.N = N = params.horizon_steps
         s = params.solver
         dyn, stage, term, plus, minus = build_problem()
+        hp_dir, self.backend = backend.resolve(s.hpipm_dir)
         self.rti = MultipleShootingRTI("safemav_nmpc_quat", dyn, stage, term, N, plus=plus, minus=minus,
                                        qp=QpOptions(n_cond=s.n_cond, mode=s.qp_mode, iter_max=s.qp_iter_max,
-                                                    tol=s.qp_tol, mu0=s.qp_mu0, ric_alg=s.ric_alg))
+                                                    tol=s.qp_tol, mu0=s.qp_mu0, ric_alg=s.ric_alg,
+                                                    hpipm_dir=hp_dir))
         self.build_info = self.rti.build
+        if self.rti.hpipm_prefix != hp_dir:  # another build was already loaded in this process
+            self.backend = ("casadi-bundled (blasfeo generic)" if not self.rti.hpipm_prefix
+                            else f"haswell ({self.rti.hpipm_prefix}, already loaded)")
         self.h = params.time_steps()
         self.times = np.concatenate([[0.0], np.cumsum(self.h)])
         self.lbu = np.ascontiguousarray(np.tile(params.u_min, (N, 1)), dtype=float)

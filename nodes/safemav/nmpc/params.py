@@ -42,6 +42,9 @@ class NmpcSolver:
     qp_mu0: float = param(100.0, gt=0)
     n_cond: int = param(20, lo=0, hi=10000, doc="partial condensing into this many blocks (0 = none)")
     ric_alg: int = param(0, choices=[0, 1], doc="0 classical Riccati, 1 square-root")
+    hpipm_dir: str = param("auto", doc="'auto' (AVX2 build if installed, see safemav.nmpc.backend), 'casadi' "
+                                        "(bundled generic build) or a prefix with lib/libhpipm.so, "
+                                        "lib/libblasfeo.so, include/hpipm")
     warm_start: str = param("shift", choices=["shift", "keep"], doc="initial guess for the next tick")
 
 

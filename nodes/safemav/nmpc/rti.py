@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ctypes
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -38,6 +39,19 @@ class QpOptions:
     tol: float = 1e-4
     mu0: float = 1e2
     ric_alg: int = 0           # 0 classical Riccati, 1 square-root (needs PD Hessians)
+    hpipm_dir: str = ""        # prefix with lib/lib{hpipm,blasfeo}.so + include/; "" = CasADi's bundled
+
+
+def loaded_hpipm() -> Path | None:
+    """Directory of the libhpipm.so already mapped into this process (None if none)."""
+    try:
+        with open("/proc/self/maps") as f:
+            for line in f:
+                if line.rstrip().endswith("/libhpipm.so") or "/libhpipm.so." in line:
+                    return Path(line.split()[-1]).resolve().parent
+    except OSError:
+        pass
+    return None
 
 
 def _ptr(a: np.ndarray):
@@ -109,8 +123,31 @@ class MultipleShootingRTI:
                             ca.dot(wN * yN0, yN0)])
         plus_f = ca.Function(f"{name}_plus", [x, d], [plus(x, d)])
         self._stage_f, self._term_f, self._dyn = stage, term, dynamics
+        lib_dir, inc = None, ()
+        # Two HPIPM builds share the SONAME libhpipm.so: one process can only use one of them.
+        loaded = loaded_hpipm()
+        hp = qp.hpipm_dir
+        if loaded is not None:
+            if loaded == codegen.casadi_dir():
+                hp = ""
+            elif loaded.name == "lib":
+                hp = str(loaded.parent)
+        self.hpipm_prefix = hp
+        if hp:
+            qp = QpOptions(**{**qp.__dict__, "hpipm_dir": hp})
+        if qp.hpipm_dir:
+            pre = Path(qp.hpipm_dir)
+            lib_dir = pre / "lib"
+            inc = tuple(str(d) for d in (pre / "include" / "hpipm" / "include",
+                                         pre / "include" / "blasfeo" / "include", pre / "include")
+                        if d.is_dir())
         self.build = codegen.build(name, [stage, term, plus_f], render(name, nx, ndx, nu, npar),
-                                   libs=("hpipm", "blasfeo"), include_casadi=True)
+                                   libs=("hpipm", "blasfeo"), include_casadi=not inc,
+                                   lib_dir=lib_dir, include_dirs=inc)
+        if lib_dir is not None:
+            # such builds often lack an rpath from libhpipm to libblasfeo: preload both globally
+            for dep in ("libblasfeo.so", "libhpipm.so"):
+                ctypes.CDLL(str(Path(lib_dir) / dep), mode=ctypes.RTLD_GLOBAL)
         lib = ctypes.CDLL(str(self.build.path))
         lib.rti_create.restype = ctypes.c_void_p
         lib.rti_create.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int,

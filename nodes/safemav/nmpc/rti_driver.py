@@ -90,7 +90,11 @@ void *rti_create(int N, int N2, int mode, int iter_max, double tol, double mu0, 
   for (k = 0; k <= N; k++) { nx[k] = (k == 0) ? 0 : NDX; nu[k] = (k < N) ? NU : 0; nbu[k] = nu[k]; }
 
   d_ocp_qp_dim_create(N, &h->dim, xalloc(h, 0, d_ocp_qp_dim_memsize(N)));
-  d_ocp_qp_dim_set_all(nx, nu, nbx, nbu, ng, ns, &h->dim);
+  for (k = 0; k <= N; k++) {
+    d_ocp_qp_dim_set_nx(k, nx[k], &h->dim); d_ocp_qp_dim_set_nu(k, nu[k], &h->dim);
+    d_ocp_qp_dim_set_nbx(k, 0, &h->dim); d_ocp_qp_dim_set_nbu(k, nbu[k], &h->dim);
+    d_ocp_qp_dim_set_ng(k, 0, &h->dim); d_ocp_qp_dim_set_ns(k, 0, &h->dim);
+  }
   d_ocp_qp_create(&h->dim, &h->qp, xalloc(h, 1, d_ocp_qp_memsize(&h->dim)));
   d_ocp_qp_sol_create(&h->dim, &h->sol, xalloc(h, 2, d_ocp_qp_sol_memsize(&h->dim)));
   for (k = 0; k < N; k++) d_ocp_qp_set_idxbu(k, h->idxbu, &h->qp);
@@ -175,7 +179,11 @@ int rti_step(void *vh, const double *x0, double *X, double *U, const double *P,
   if (h->cond) {
     d_part_cond_qp_cond(&h->qp, &h->qp2, &h->arg_pc, &h->ws_pc);
     d_ocp_qp_ipm_solve(&h->qp2, &h->sol2, &h->arg_ipm, &h->ws_ipm);
+#if __has_include(<hpipm_d_ocp_qp_seed.h>)
     d_part_cond_qp_expand_sol(&h->qp, &h->sol2, &h->sol, &h->arg_pc, &h->ws_pc);
+#else  /* older HPIPM (e.g. the one shipped with acados builds) */
+    d_part_cond_qp_expand_sol(&h->qp, &h->qp2, &h->sol2, &h->sol, &h->arg_pc, &h->ws_pc);
+#endif
   } else {
     d_ocp_qp_ipm_solve(&h->qp, &h->sol, &h->arg_ipm, &h->ws_ipm);
   }
