@@ -1,8 +1,9 @@
 """MCAP bag writing (ROS 2 profile) and crash recovery — a pure core (no rclpy, no clock, no thread).
 
 :class:`BagWriter` takes raw CDR payloads with their times (given by the caller), writes chunked,
-compressed MCAP files into a rosbag2-style directory (``<dir>/<dirname>_<i>.mcap``) and splits by
-size or duration.  Every chunk goes to the operating system as soon as it is complete (the file is
+compressed MCAP files and splits them by size or duration: a path ending in ``.mcap`` gives
+``X.mcap``, ``X_1.mcap``, ``X_2.mcap`` …; any other path is a rosbag2-style directory
+(``<dir>/<dirname>_<i>.mcap``).  Every chunk goes to the operating system as soon as it is complete (the file is
 unbuffered; optional fsync), and :meth:`BagWriter.tick` closes a chunk once its first message is
 ``chunk_max_age_s`` old, so a killed recorder loses at most the last unfinished chunk.
 
@@ -84,15 +85,17 @@ class WriterConfig:
 
 
 class BagWriter:
-    """Writes messages of registered topics into ``directory/<name>_<i>.mcap`` files."""
+    """Writes messages of registered topics into ``X.mcap, X_1.mcap, …`` or ``dir/dir_<i>.mcap``."""
 
-    def __init__(self, directory: str | Path, config: WriterConfig | None = None):
-        self.dir = Path(directory)
+    def __init__(self, path: str | Path, config: WriterConfig | None = None):
+        path = Path(path)
         self.cfg = config or WriterConfig()
         if self.cfg.compression not in _COMPRESSION:
             raise ValueError(f"compression must be one of {sorted(_COMPRESSION)}")
+        self.single = path.suffix == ".mcap"
+        self.dir = path.parent if self.single else path
+        self.name = path.stem if self.single else (path.name or "bag")
         self.dir.mkdir(parents=True, exist_ok=True)
-        self.name = self.dir.name or "bag"
         self.files: list[Path] = []
         self.topics: dict[str, TopicInfo] = {}
         self.messages = 0
@@ -112,7 +115,11 @@ class BagWriter:
         return self.files[-1]
 
     def _open_next(self) -> None:
-        path = self.dir / f"{self.name}_{len(self.files)}.mcap"
+        i = len(self.files)
+        if self.single:
+            path = self.dir / (f"{self.name}.mcap" if i == 0 else f"{self.name}_{i}.mcap")
+        else:
+            path = self.dir / f"{self.name}_{i}.mcap"
         self._f = _UnbufferedFile(path, self.cfg.fsync)
         self._w = Writer(self._f, chunk_size=self.cfg.chunk_size_bytes,
                          compression=_COMPRESSION[self.cfg.compression])

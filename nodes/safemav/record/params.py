@@ -17,8 +17,8 @@ def split_list(text: str) -> list[str]:
 
 @dataclass(frozen=True)
 class RecorderParams:
-    output: str = param("", doc="bag directory (rosbag2 style: <dir>/<dirname>_<i>.mcap); "
-                                 "'' = out/recordings/rec_<UTC time>")
+    path: str = param("", doc="output: X.mcap (splits go to X_1.mcap, X_2.mcap, ...) or a rosbag2-style "
+                               "directory (<dir>/<dirname>_<i>.mcap); '' = out/recordings/rec_<UTC time>.mcap")
     topics: str = param("", doc="topics to record (comma/space separated); '' = all topics")
     exclude: str = param("", doc="topics never recorded (comma/space separated); regex if it starts with ~")
     include_hidden: bool = param(False, doc="also record hidden topics (/_…) and ROS-internal ones "

@@ -1,0 +1,192 @@
+"""Recorder node: every topic (or a selection) into chunked, compressed MCAP (ROS 2 profile).
+
+Subscriptions are raw (the CDR bytes go to the file untouched); topics are discovered every
+``discovery_period_s``; the subscription QoS follows the publishers' (reliable if they all are,
+transient-local if they all are).  ``log_time`` is the receive time on the node clock,
+``publish_time`` the header stamp when the type starts with a ``std_msgs/Header`` (else the
+receive time).  The writing is :class:`safemav.record.bag.BagWriter` (pure core).
+
+Run: ``python -m safemav.record.node --ros-args -p path:=out/flight1.mcap -p topics:="/imu /odometry"``
+(``safemav record`` in the launcher).
+"""
+from __future__ import annotations
+
+import importlib
+import re
+import time
+from pathlib import Path
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from safemav.common.rosnode import ERROR, OK, WARN, SafemavNode, run_node
+
+from . import schema as S
+from .bag import BagWriter, WriterConfig
+from .params import RecorderParams, split_list
+
+INTERNAL_TOPICS = ("/parameter_events",)
+
+
+def message_class(type_name: str):
+    """``pkg/msg/Type`` → the generated Python class."""
+    pkg, name = S.normalize_type(type_name)
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+def _dur(d) -> tuple[int, int]:
+    ns = int(d.nanoseconds)
+    return ns // 1_000_000_000, ns % 1_000_000_000
+
+
+def qos_dict(q) -> dict:
+    """rclpy QoSProfile → the plain dict of :func:`safemav.record.schema.qos_profiles_yaml`."""
+    inf = (2147483647, 4294967295)
+
+    def d(x):
+        s = _dur(x)
+        return inf if s == (0, 0) or x.nanoseconds >= 2**62 else s
+    return {"history": int(q.history), "depth": int(q.depth), "reliability": int(q.reliability),
+            "durability": int(q.durability), "liveliness": int(q.liveliness),
+            "deadline": d(q.deadline), "lifespan": d(q.lifespan),
+            "liveliness_lease_duration": d(q.liveliness_lease_duration),
+            "avoid_ros_namespace_conventions": bool(q.avoid_ros_namespace_conventions)}
+
+
+def default_output() -> str:
+    return str(Path("out") / "recordings" / time.strftime("rec_%Y%m%d_%H%M%S.mcap", time.gmtime()))
+
+
+class RecorderNode(SafemavNode):
+    schema = RecorderParams
+
+    def __init__(self, overrides: dict | None = None, **kwargs):
+        super().__init__("recorder", overrides=overrides, **kwargs)
+        p = self.p
+        self.want = set(split_list(p.topics))
+        ex = split_list(p.exclude)
+        self.exclude = {t for t in ex if not t.startswith("~")}
+        self.exclude_re = [re.compile(t[1:]) for t in ex if t.startswith("~")]
+        self.output = p.path or default_output()
+        self.bag = BagWriter(self.output, WriterConfig.from_params(p))
+        self.subs: dict[str, object] = {}
+        self.failed: dict[str, str] = {}  # topic -> why it is not recorded
+        self.closed = False
+        self.diag.set("output", self.output)
+        self.diag.status(OK, "recording")
+        self.get_logger().info(f"recording into {self.bag.path}")
+        self.discover()
+        self.discovery_timer = self.create_timer(p.discovery_period_s, self.discover)
+        self.flush_timer = self.create_timer(min(0.1, p.chunk_max_age_s / 2), self._tick)
+
+    # ------------------------------------------------------------------ topics
+    def selected(self, topic: str) -> bool:
+        if topic in self.exclude or any(r.search(topic) for r in self.exclude_re):
+            return False
+        if self.want:
+            return topic in self.want
+        if not self.p.include_hidden and (topic in INTERNAL_TOPICS or "/_" in topic):
+            return False
+        return True
+
+    def discover(self) -> None:
+        if self.closed:
+            return
+        try:
+            found = self.get_topic_names_and_types()
+        except Exception as e:  # graph query failed: try next period
+            self.diag.count("discovery_errors")
+            self.get_logger().warning(f"topic discovery failed: {e!r}")
+            return
+        for topic, types in found:
+            if topic in self.subs or topic in self.failed or not self.selected(topic):
+                continue
+            try:
+                self._subscribe(topic, types)
+            except _NotYet:
+                continue
+            except Exception as e:
+                self.failed[topic] = f"{type(e).__name__}: {e}"
+                self.diag.count("topics_not_recorded")
+                self.diag.event(WARN, f"not recording {topic}: {self.failed[topic]}")
+        self.diag.set("topics", len(self.subs))
+        missing = sorted(self.want - set(self.subs)) if self.want else []
+        self.diag.set("topics_missing", ",".join(missing))
+
+    def _subscribe(self, topic: str, types: list[str]) -> None:
+        if len(types) != 1:
+            raise ValueError(f"topic has several types {types}")
+        type_name = types[0]
+        pubs = self.get_publishers_info_by_topic(topic)
+        if not pubs:
+            raise _NotYet()
+        offered = [qos_dict(i.qos_profile) for i in pubs]
+        reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in pubs)
+        latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in pubs)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.p.queue_depth,
+                         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+        cls = message_class(type_name)
+        text = S.ros2msg_schema(type_name)
+        stamped = S.has_header_first(type_name)
+        self.bag.add_topic(topic, S.schema_name(type_name), text, S.qos_profiles_yaml(offered))
+        clock = self.get_clock()
+        bag = self.bag
+        stamp = S.header_stamp_ns
+
+        def on_message(data: bytes, topic=topic):
+            try:
+                log_ns = clock.now().nanoseconds
+                pub_ns = stamp(data) if stamped else None
+                bag.write(topic, data, log_ns, pub_ns or None)
+            except Exception as e:  # a bad message or a full disk must not kill the node
+                self.diag.count("write_errors")
+                if self.diag.counters["write_errors"] == 1:
+                    self.diag.event(ERROR, f"write failed on {topic}: {e!r}")
+                    self.diag.status(ERROR, f"write failed: {e!r}")
+
+        self.subs[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
+        self.get_logger().info(f"recording {topic} [{type_name}]")
+
+    # ------------------------------------------------------------------ periodic
+    def _tick(self) -> None:
+        if self.closed:
+            return
+        try:
+            if self.bag.tick(self.get_clock().now().nanoseconds):
+                self.diag.set("chunks", self.bag.chunks)
+        except Exception as e:
+            self.diag.count("write_errors")
+            self.diag.status(ERROR, f"flush failed: {e!r}")
+        self.diag.set("messages", self.bag.messages)
+        self.diag.set("file", self.bag.path)
+
+    def counts(self) -> dict[str, int]:
+        return {t: i.count for t, i in self.bag.topics.items()}
+
+    def close(self) -> list[Path]:
+        """Stop recording and finish the files (summary, indexes, footer). Idempotent."""
+        if self.closed:
+            return list(self.bag.files)
+        self.closed = True
+        for sub in self.subs.values():
+            try:
+                self.destroy_subscription(sub)
+            except Exception:
+                pass
+        files = self.bag.close()
+        self.get_logger().info(f"recorded {self.bag.messages} messages on {len(self.bag.topics)} topics "
+                               f"into {', '.join(map(str, files))}")
+        return files
+
+
+class _NotYet(Exception):
+    """The topic has no publisher yet (its QoS is unknown): look again at the next discovery."""
+
+
+def main(argv=None) -> int:
+    return run_node(RecorderNode, argv)
+
+
+if __name__ == "__main__":
+    import sys
+    sys.exit(main())
