@@ -1,0 +1,82 @@
+"""Allocation node: /control/wrench → /motor_commands (signed per-motor thrust), reacting to /motor_health.
+
+A motor declared failed on /motor_health is pinned to 0 N and the configured failure strategy is
+applied (thesis 4.6); the switch is reported on /diagnostics as an event.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from geometry_msgs.msg import WrenchStamped
+from safemav_interfaces.msg import MotorCommands, MotorHealth, SolverStats
+
+from safemav.common import topics as T
+from safemav.common.params import param
+from safemav.common.rosnode import OK, QOS_STREAM, WARN, SafemavNode, run_node, stamp_to_s
+
+from .core import AllocationParams, Allocator
+
+
+@dataclass(frozen=True)
+class AllocationNodeParams(AllocationParams):
+    follow_health: bool = param(True, doc="apply failures declared on /motor_health")
+    deadline_ms: float = param(1.0, gt=0, hi=100, unit="ms")
+
+
+class AllocationNode(SafemavNode):
+    schema = AllocationNodeParams
+
+    def __init__(self, overrides: dict | None = None, **kwargs):
+        super().__init__("allocation", overrides=overrides, **kwargs)
+        self.core = Allocator(self.p)
+        self.pub = self.create_publisher(MotorCommands, T.MOTOR_COMMANDS, QOS_STREAM)
+        self.stats_pub = self.create_publisher(SolverStats, T.ALLOCATION_STATS, QOS_STREAM)
+        self.create_subscription(WrenchStamped, T.WRENCH_CMD, self._on_wrench, QOS_STREAM)
+        self.create_subscription(MotorHealth, T.MOTOR_HEALTH, self._on_health, QOS_STREAM)
+        self.tick = 0
+        self.misses = 0
+
+    def _on_health(self, m: MotorHealth) -> None:
+        if not self.p.follow_health:
+            return
+        for i, failed in enumerate(m.failed):
+            if failed and not self.core.failed[i]:
+                self.core.set_failed(i, True)
+                self.diag.event(WARN, f"motor {i + 1} failed: allocation strategy {self.core.effective_strategy}")
+                self.diag.set("strategy", self.core.effective_strategy)
+
+    def _on_wrench(self, m: WrenchStamped) -> None:
+        u = np.array([m.wrench.torque.x, m.wrench.torque.y, m.wrench.torque.z, m.wrench.force.z])
+        t0 = time.perf_counter()
+        res = self.core.allocate(u, stamp_to_s(m.header.stamp))
+        ms = (time.perf_counter() - t0) * 1e3
+        if res.rejected:
+            self.diag.count("rejected_wrench")
+            return
+        out = MotorCommands()
+        out.header.stamp = m.header.stamp
+        out.header.frame_id = T.BODY_FRAME
+        out.thrust_n = [float(x) for x in res.f]
+        out.reversed = [bool(x) for x in res.reversed]
+        out.failed = [bool(x) for x in self.core.failed]
+        out.wrench_cmd = [float(x) for x in u]
+        out.wrench_achieved = [float(x) for x in res.u_achieved]
+        out.saturated = bool(res.saturated)
+        self.pub.publish(out)
+        self.tick += 1
+        missed = ms > self.p.deadline_ms
+        self.misses += int(missed)
+        if res.saturated:
+            self.diag.count("saturated")
+        st = SolverStats(solver="allocation/active-set-64", solve_time_ms=ms, deadline_ms=self.p.deadline_ms,
+                         status="ok" if res.converged else "not_converged", fallback=False,
+                         deadline_missed=missed, tick=self.tick, deadline_misses=self.misses, cost=float(res.cost))
+        st.header.stamp = m.header.stamp
+        self.stats_pub.publish(st)
+        self.diag.status(OK, f"strategy {self.core.effective_strategy}")
+
+
+def main(argv=None):
+    return run_node(AllocationNode, argv)

@@ -1,0 +1,273 @@
+"""Mission state machine and reference generation (pure).
+
+Missions: ``waypoints`` (take-off, a waypoint pattern, landing — the showcase), ``hover`` (take-off
+and hold) and ``step`` (the thesis 4.8.1 jump: hover at A, then the reference jumps to B).
+
+States: Idle → Arming → TakeOff → Waypoint → Land → Landed, with Hold (freeze the reference where it
+is) and Abort (land now) reachable from any flying state by command or by the link-loss policy.
+The core owns no clock: every call gets the time ``t`` (s).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from safemav.common.params import param, section
+from safemav.common.vehicle import Vehicle
+
+from .trajectory import Segment, Trajectory, waypoint_trajectory, wrap
+
+IDLE, ARMING, TAKEOFF, WAYPOINT, HOLD, LAND, LANDED, ABORT = (
+    "Idle", "Arming", "TakeOff", "Waypoint", "Hold", "Land", "Landed", "Abort")
+FLYING = (TAKEOFF, WAYPOINT, HOLD, LAND, ABORT)
+
+
+@dataclass(frozen=True)
+class MissionParams:
+    vehicle: Vehicle = section(Vehicle)
+    mission: str = param("waypoints", choices=["waypoints", "hover", "step"])
+    auto_start: bool = param(True, doc="start by itself once the vehicle is connected")
+    start_delay_s: float = param(1.0, lo=0, hi=600, unit="s")
+    arm_timeout_s: float = param(10.0, gt=0, hi=120, unit="s")
+    takeoff_altitude_m: float = param(2.0, gt=0.2, hi=50, unit="m")
+    takeoff_speed_mps: float = param(0.6, gt=0, hi=5, unit="m/s")
+    waypoints: tuple[float, ...] = param([2.0, 0.0, 2.0, 0.0, 2.0, 2.0, 2.0, 0.0, 0.0, 2.0, 2.0, 0.0, 0.0, 0.0, 2.0, 0.0],
+                                         doc="x, y, z [m], yaw [deg] per waypoint (flat list)")
+    cruise_speed_mps: float = param(1.0, gt=0, hi=15, unit="m/s")
+    max_accel_mps2: float = param(1.5, gt=0, hi=20, unit="m/s^2")
+    yaw_rate_dps: float = param(45.0, gt=0, hi=720, unit="deg/s")
+    hold_s: float = param(2.0, lo=0, hi=600, unit="s", doc="hold time at each waypoint")
+    loops: int = param(1, lo=1, hi=100)
+    land_at_end: bool = param(True)
+    land_speed_mps: float = param(0.4, gt=0, hi=3, unit="m/s")
+    touchdown_altitude_m: float = param(0.08, gt=0, hi=1, unit="m")
+    touchdown_speed_mps: float = param(0.15, gt=0, hi=2, unit="m/s")
+    touchdown_hold_s: float = param(0.5, lo=0, hi=10, unit="s")
+    step_start: tuple[float, ...] = param([1.0, 0.0, 3.0, 0.0], length=4, doc="x, y, z, yaw [deg] before the step")
+    step_goal: tuple[float, ...] = param([-1.0, 0.0, 1.0, 180.0], length=4, doc="x, y, z, yaw [deg] after the step")
+    step_hold_s: float = param(6.0, gt=0, hi=600, unit="s", doc="hover at step_start this long, then jump")
+    geofence_min_m: tuple[float, ...] = param([-20.0, -20.0, -0.5], length=3)
+    geofence_max_m: tuple[float, ...] = param([20.0, 20.0, 30.0], length=3)
+    horizon_s: float = param(2.5, gt=0, hi=20, unit="s", doc="length of the published reference")
+    sample_dt_s: float = param(0.05, gt=0, hi=1, unit="s", doc="spacing of the published reference points")
+    rate_hz: float = param(20.0, gt=0, hi=200, unit="Hz")
+
+    def validate(self):
+        if len(self.waypoints) % 4:
+            raise ValueError("waypoints must hold 4 numbers (x, y, z, yaw_deg) per waypoint")
+        for i in range(0, len(self.waypoints), 4):
+            for a in range(3):
+                if not self.geofence_min_m[a] <= self.waypoints[i + a] <= self.geofence_max_m[a]:
+                    raise ValueError(f"waypoint {i // 4 + 1} is outside the geofence")
+
+    def waypoint_list(self) -> list[tuple[float, float, float, float]]:
+        w = self.waypoints
+        return [(w[i], w[i + 1], w[i + 2], math.radians(w[i + 3])) for i in range(0, len(w), 4)]
+
+
+@dataclass
+class VehicleView:
+    """What the mission needs to know about the vehicle."""
+    r_WB: np.ndarray
+    v_WB: np.ndarray
+    yaw: float
+    armed: bool
+    offboard: bool
+    connected: bool = True
+
+
+@dataclass
+class Reference:
+    t0: float
+    dt: float
+    r: np.ndarray        # (n, 3)
+    v: np.ndarray        # (n, 3)
+    a: np.ndarray        # (n, 3)
+    yaw: np.ndarray      # (n,)
+    yaw_rate: np.ndarray  # (n,)
+
+
+@dataclass
+class MissionOutput:
+    state: str
+    previous: str
+    reason: str
+    time_in_state_s: float
+    waypoint_index: int
+    waypoint_count: int
+    reference: Reference | None
+    request_arm: bool | None = None     # True: arm+offboard wanted; False: disarm wanted; None: nothing
+    changed: bool = False
+
+
+class Mission:
+    def __init__(self, p: MissionParams):
+        self.p = p
+        self.state = IDLE
+        self.previous = IDLE
+        self.reason = "waiting for the vehicle"
+        self.t_state = 0.0
+        self.traj: Trajectory | None = None
+        self.arrivals: list[float] = []
+        self.wp_index = 0
+        self._started = False
+        self._t_first = None
+        self._touch_since = None
+        self._changed = False
+        self._arm_request = None
+
+    # ------------------------------------------------------------------ transitions
+    def _go(self, t: float, state: str, reason: str) -> None:
+        if state == self.state:
+            return
+        self.previous, self.state, self.reason, self.t_state = self.state, state, reason, t
+        self._changed = True
+
+    def command(self, t: float, mode: str, goal=None, view: VehicleView | None = None) -> tuple[bool, str]:
+        """Operator command (start, hold, resume, land, abort, goto). Returns (accepted, message)."""
+        mode = mode.lower()
+        if mode == "start":
+            if self.state not in (IDLE, LANDED):
+                return False, f"cannot start in state {self.state}"
+            self._started = True
+            self._go(t, ARMING, "start commanded")
+            self._arm_request = True
+            return True, "starting"
+        if mode in ("hold", "land", "abort", "goto", "resume") and self.state not in FLYING:
+            return False, f"{mode} needs a flying vehicle (state {self.state})"
+        if mode == "hold":
+            here = self._ref_now(t)
+            self.traj = Trajectory.hold(t, here[0], here[3])
+            self._go(t, HOLD, "hold commanded")
+            return True, "holding"
+        if mode == "land":
+            self._start_land(t, "land commanded")
+            return True, "landing"
+        if mode == "abort":
+            self._start_land(t, "abort commanded", state=ABORT)
+            return True, "aborting: landing now"
+        if mode == "goto":
+            if goal is None or len(goal) != 4 or not np.all(np.isfinite(goal)):
+                return False, "goto needs a finite goal [x, y, z, yaw]"
+            if not all(self.p.geofence_min_m[a] <= goal[a] <= self.p.geofence_max_m[a] for a in range(3)):
+                return False, "goal outside the geofence"
+            here = self._ref_now(t)
+            seg = Segment(t, here[0], goal[:3], here[3], goal[3], self.p.cruise_speed_mps, self.p.max_accel_mps2,
+                          math.radians(self.p.yaw_rate_dps))
+            self.traj = Trajectory([seg])
+            self._go(t, HOLD, "goto commanded")
+            return True, "going"
+        return False, f"unknown mode {mode!r} (start, hold, land, abort, goto)"
+
+    def _ref_now(self, t: float):
+        if self.traj is None:
+            return np.zeros(3), np.zeros(3), np.zeros(3), 0.0, 0.0
+        return self.traj.sample(t)
+
+    def _start_land(self, t: float, reason: str, state: str = LAND, view: VehicleView | None = None) -> None:
+        p, _, _, yaw, _ = self._ref_now(t)
+        ground = np.array([p[0], p[1], -0.3])          # aim slightly below ground: touchdown is detected
+        self.traj = Trajectory([Segment(t, p, ground, yaw, yaw, self.p.land_speed_mps, self.p.max_accel_mps2, 1.0)])
+        self._go(t, state, reason)
+
+    # ------------------------------------------------------------------ tick
+    def update(self, t: float, view: VehicleView) -> MissionOutput:
+        p = self.p
+        self._changed = False
+        self._arm_request = None if self.state != ARMING else self._arm_request
+        if self._t_first is None:
+            self._t_first = t
+        if self.state == IDLE:
+            if view.connected and p.auto_start and not self._started and t - self._t_first >= p.start_delay_s:
+                self.command(t, "start")
+            elif view.connected:
+                self.reason = "ready" if not p.auto_start else f"starting in {p.start_delay_s - (t - self._t_first):.1f} s"
+            self.traj = Trajectory.hold(t, view.r_WB, view.yaw)
+        elif self.state == ARMING:
+            self.traj = Trajectory.hold(t, view.r_WB, view.yaw)
+            self._arm_request = True
+            if view.armed and view.offboard:
+                self._begin_takeoff(t, view)
+            elif t - self.t_state > p.arm_timeout_s:
+                self._go(t, IDLE, "arming/offboard timed out")
+                self._started = False
+                self._arm_request = None
+        elif self.state in FLYING and not view.armed:
+            self._go(t, LANDED if self.state in (LAND, ABORT) else IDLE, "vehicle disarmed")
+        elif self.state == TAKEOFF:
+            if t >= self.traj.t_end and abs(view.r_WB[2] - p.takeoff_altitude_m) < 0.3:
+                self._begin_mission(t, view)
+        elif self.state == WAYPOINT:
+            while self.wp_index < len(self.arrivals) and t >= self.arrivals[self.wp_index]:
+                self.wp_index += 1
+            if t >= self.traj.t_end:
+                if p.mission == "step" or not p.land_at_end:
+                    self.traj = Trajectory.hold(t, *self._hold_point(t))
+                    self._go(t, HOLD, "pattern complete")
+                else:
+                    self._start_land(t, "pattern complete")
+        elif self.state in (LAND, ABORT):
+            if view.r_WB[2] < p.touchdown_altitude_m + 0.05 and np.linalg.norm(view.v_WB) < p.touchdown_speed_mps:
+                self._touch_since = t if self._touch_since is None else self._touch_since
+                if t - self._touch_since >= p.touchdown_hold_s:
+                    self._go(t, LANDED, "touchdown")
+                    self._arm_request = False
+            else:
+                self._touch_since = None
+        elif self.state == LANDED:
+            self._arm_request = False if view.armed else None
+            self.traj = Trajectory.hold(t, view.r_WB, view.yaw)
+        ref = self._sample(t)
+        return MissionOutput(self.state, self.previous, self.reason, t - self.t_state, self.wp_index,
+                             len(self.arrivals), ref, self._arm_request, self._changed)
+
+    def _hold_point(self, t):
+        r, _, _, yaw, _ = self.traj.sample(t)
+        return r, yaw
+
+    def _begin_takeoff(self, t: float, view: VehicleView) -> None:
+        p = self.p
+        start = np.array([view.r_WB[0], view.r_WB[1], max(view.r_WB[2], 0.0)])
+        top = np.array([start[0], start[1], p.takeoff_altitude_m])
+        if p.mission == "step":
+            top = np.array(p.step_start[:3])
+        yaw1 = math.radians(p.step_start[3]) if p.mission == "step" else view.yaw
+        seg = Segment(t, start, top, view.yaw, yaw1, p.takeoff_speed_mps, p.max_accel_mps2,
+                      math.radians(p.yaw_rate_dps))
+        self.traj = Trajectory([seg])
+        self._go(t, TAKEOFF, "armed in offboard")
+
+    def _begin_mission(self, t: float, view: VehicleView) -> None:
+        p = self.p
+        here, _, _, yaw, _ = self.traj.sample(t)
+        if p.mission == "hover":
+            self.traj = Trajectory.hold(t, here, yaw)
+            self.arrivals = []
+            self._go(t, HOLD, "take-off complete: hovering")
+            return
+        if p.mission == "step":
+            a = np.array(p.step_start[:3]); b = np.array(p.step_goal[:3])
+            ya, yb = math.radians(p.step_start[3]), math.radians(p.step_goal[3])
+            hold = Segment(t, a, a, ya, ya, 1, 1, 1)
+            hold.duration = p.step_hold_s
+            jump = Segment(t + p.step_hold_s, a, b, ya, yb, 1, 1, 1, step=True)
+            jump.duration = 1e9
+            self.traj = Trajectory([hold, jump])
+            self.arrivals = [t + p.step_hold_s]
+            self.step_time = t + p.step_hold_s
+            self._go(t, WAYPOINT, "take-off complete: step")
+            return
+        wps = p.waypoint_list() * p.loops
+        self.traj, self.arrivals = waypoint_trajectory(t, here, yaw, wps, p.cruise_speed_mps, p.max_accel_mps2,
+                                                       math.radians(p.yaw_rate_dps), p.hold_s)
+        self.wp_index = 0
+        self._go(t, WAYPOINT, "take-off complete")
+
+    def _sample(self, t: float) -> Reference | None:
+        if self.traj is None:
+            return None
+        n = int(round(self.p.horizon_s / self.p.sample_dt_s)) + 1
+        P, V, A, Y, W = self.traj.sample_horizon(t, n, self.p.sample_dt_s)
+        return Reference(t, self.p.sample_dt_s, P, V, A, Y, W)

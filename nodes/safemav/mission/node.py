@@ -1,0 +1,128 @@
+"""Mission node: runs the mission state machine, publishes the reference and the mission state."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from geometry_msgs.msg import Transform, Twist
+from nav_msgs.msg import Odometry
+from safemav_interfaces.msg import FcuState, MissionState
+from safemav_interfaces.srv import Arm, SetMissionMode
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+
+from safemav.common import quat, topics as T
+from safemav.common.rosnode import QOS_LATCHED, QOS_STREAM, SafemavNode, finite, run_node
+from rclpy.duration import Duration
+
+from .core import Mission, MissionParams, VehicleView
+
+
+def reference_msg(ref, stamp, frame: str = T.WORLD_FRAME) -> MultiDOFJointTrajectory:
+    msg = MultiDOFJointTrajectory()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame
+    msg.joint_names = [T.BODY_FRAME]
+    for k in range(len(ref.yaw)):
+        pt = MultiDOFJointTrajectoryPoint()
+        tr = Transform()
+        tr.translation.x, tr.translation.y, tr.translation.z = (float(x) for x in ref.r[k])
+        q = quat.from_yaw(float(ref.yaw[k]))
+        tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w = (float(x) for x in q)
+        vel = Twist()
+        vel.linear.x, vel.linear.y, vel.linear.z = (float(x) for x in ref.v[k])
+        vel.angular.z = float(ref.yaw_rate[k])
+        acc = Twist()
+        acc.linear.x, acc.linear.y, acc.linear.z = (float(x) for x in ref.a[k])
+        pt.transforms, pt.velocities, pt.accelerations = [tr], [vel], [acc]
+        pt.time_from_start = Duration(seconds=k * ref.dt).to_msg()
+        msg.points.append(pt)
+    return msg
+
+
+class MissionNode(SafemavNode):
+    schema = MissionParams
+
+    def __init__(self, overrides: dict | None = None, **kwargs):
+        super().__init__("mission", overrides=overrides, **kwargs)
+        self.core = Mission(self.p)
+        self.view = None
+        self.fcu = FcuState()
+        self.ref_pub = self.create_publisher(MultiDOFJointTrajectory, T.REFERENCE, QOS_STREAM)
+        self.state_pub = self.create_publisher(MissionState, T.MISSION_STATE, QOS_LATCHED)
+        self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
+        self.create_subscription(FcuState, T.FCU_STATE, self._on_fcu, QOS_LATCHED)
+        self.create_service(SetMissionMode, T.SRV_MISSION, self._on_command)
+        self.arm_client = self.create_client(Arm, T.SRV_ARM)
+        self._arm_future = None
+        self._last_arm_request = None
+        self._n = 0
+        self.timer = self.create_timer(1.0 / self.p.rate_hz, self._tick)
+
+    def _on_odom(self, m: Odometry) -> None:
+        p, q, v = m.pose.pose.position, m.pose.pose.orientation, m.twist.twist.linear
+        r = np.array([p.x, p.y, p.z]); qq = np.array([q.x, q.y, q.z, q.w]); vv = np.array([v.x, v.y, v.z])
+        if not finite(r, qq, vv):
+            self.diag.count("rejected_odometry")
+            return
+        # twist of nav_msgs/Odometry is in the child frame (body); the mission wants v in W
+        v_W = quat.rotate(qq, vv) if np.linalg.norm(qq) > 0.5 else vv
+        self.view = (r, v_W, quat.yaw(qq))
+
+    def _on_fcu(self, m: FcuState) -> None:
+        self.fcu = m
+
+    def _vehicle(self) -> VehicleView | None:
+        if self.view is None:
+            return None
+        r, v, yaw = self.view
+        return VehicleView(r, v, yaw, armed=self.fcu.armed, offboard=self.fcu.mode == "OFFBOARD",
+                           connected=self.fcu.connected)
+
+    def _on_command(self, req, resp):
+        t = self.now_s()
+        goal = np.array(req.goal, dtype=float)
+        ok, msg = self.core.command(t, req.mode, goal if req.mode.lower() == "goto" else None)
+        resp.success, resp.message, resp.state = ok, msg, self.core.state
+        self.diag.event(0 if ok else 1, f"command {req.mode}: {msg}")
+        return resp
+
+    def _tick(self) -> None:
+        vv = self._vehicle()
+        if vv is None:
+            self.diag.status(1, "waiting for odometry")
+            return
+        t = self.now_s()
+        out = self.core.update(t, vv)
+        if out.reference is not None:
+            self.ref_pub.publish(reference_msg(out.reference, self.get_clock().now().to_msg()))
+        self._n += 1
+        if out.changed or self._n % max(1, int(self.p.rate_hz / 2)) == 0:
+            m = MissionState()
+            m.header.stamp = self.get_clock().now().to_msg()
+            m.mission, m.state, m.previous_state, m.reason = self.p.mission, out.state, out.previous, out.reason
+            m.time_in_state_s, m.waypoint_index, m.waypoint_count = out.time_in_state_s, out.waypoint_index, out.waypoint_count
+            m.armed = bool(self.fcu.armed)
+            self.state_pub.publish(m)
+        if out.changed:
+            self.diag.event(0, f"{out.previous} -> {out.state}: {out.reason}")
+        self.diag.status(0, out.state)
+        self._handle_arm(out.request_arm)
+
+    def _handle_arm(self, want) -> None:
+        if want is None:
+            return
+        if self._arm_future is not None and not self._arm_future.done():
+            return
+        if want == self._last_arm_request and self._arm_future is not None:
+            res = self._arm_future.result()
+            if res is not None and res.success:
+                return                      # already done
+        if not self.arm_client.service_is_ready():
+            self.diag.count("arm_service_unavailable")
+            return
+        self._last_arm_request = want
+        self._arm_future = self.arm_client.call_async(Arm.Request(arm=bool(want), force=False))
+
+
+def main(argv=None):
+    return run_node(MissionNode, argv)

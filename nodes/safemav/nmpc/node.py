@@ -1,0 +1,143 @@
+"""NMPC node: /odometry + /reference → /control/wrench ([M_B, T]) at 100 Hz, with predictions and stats.
+
+Failsafes: solver failure or deadline overrun → the core's shifted previous solution (reported on
+/nmpc/stats and /diagnostics); odometry older than ``state_timeout_s`` → no command is published,
+so the MAVLink node stops streaming and PX4's own failsafe takes over.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from nav_msgs.msg import Odometry, Path
+from safemav_interfaces.msg import MotorHealth, SolverStats
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from safemav.common import topics as T
+from safemav.common.params import param
+from safemav.common.rosconv import odometry_to_state, reference_arrays
+from safemav.common.rosnode import ERROR, OK, QOS_STREAM, WARN, SafemavNode, finite, run_node, stamp_to_s
+
+from .core import Nmpc, NmpcReference
+from .params import NmpcParams
+
+
+@dataclass(frozen=True)
+class NmpcNodeParams(NmpcParams):
+    rate_hz: float = param(100.0, gt=0, hi=1000, unit="Hz")
+    state_timeout_s: float = param(0.1, gt=0, hi=5, unit="s", doc="older odometry → stop commanding")
+    path_rate_hz: float = param(10.0, gt=0, hi=100, unit="Hz")
+    drop_yaw_on_failure: bool = param(False, doc="zero the yaw gain after a motor failure (strategy drop_yaw)")
+
+
+class NmpcNode(SafemavNode):
+    schema = NmpcNodeParams
+
+    def __init__(self, overrides: dict | None = None, **kwargs):
+        super().__init__("nmpc", overrides=overrides, **kwargs)
+        self.core = Nmpc(self.p)
+        self.x = None
+        self.t_x = -1e9
+        self.ref = None
+        self.tick = 0
+        self.misses = 0
+        self.fallbacks = 0
+        self.pub = self.create_publisher(WrenchStamped, T.WRENCH_CMD, QOS_STREAM)
+        self.stats_pub = self.create_publisher(SolverStats, T.NMPC_STATS, QOS_STREAM)
+        self.path_pub = self.create_publisher(Path, T.NMPC_PATH, 5)
+        self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
+        self.create_subscription(MultiDOFJointTrajectory, T.REFERENCE, self._on_ref, QOS_STREAM)
+        self.timer = self.create_timer(1.0 / self.p.rate_hz, self._tick)
+        self._path_every = max(1, int(round(self.p.rate_hz / self.p.path_rate_hz)))
+        self.diag.set("backend", getattr(self.core, "backend", "?"))
+
+    def _on_odom(self, m: Odometry) -> None:
+        x = odometry_to_state(m)
+        if not finite(x):
+            self.diag.count("rejected_odometry")
+            return
+        self.x = x
+        self.t_x = self.now_s()
+
+    def _on_ref(self, m: MultiDOFJointTrajectory) -> None:
+        try:
+            ts, r, q, v, a, wz = reference_arrays(m, stamp_to_s)
+        except (IndexError, AttributeError):
+            self.diag.count("rejected_reference")
+            return
+        if len(ts) == 0 or not finite(ts, r, q, v, a) or np.any(np.diff(ts) <= 0):
+            self.diag.count("rejected_reference")
+            return
+        m_kg = self.p.vehicle.mass_kg
+        thrust = m_kg * np.linalg.norm(a + np.array([0.0, 0.0, 9.81]), axis=1)
+        uff = np.zeros((len(ts), 4))
+        uff[:, 3] = thrust
+        w = np.zeros((len(ts), 3))
+        w[:, 2] = wz
+        self.ref = (ts, r, q, v, w, uff)
+
+    def _tick(self) -> None:
+        t = self.now_s()
+        if self.x is None or t - self.t_x > self.p.state_timeout_s:
+            self.diag.count("stale_state_ticks")
+            self.diag.status(WARN, "no fresh odometry: not commanding")
+            return
+        if self.ref is None:
+            ref = NmpcReference.hover(self.x[0:3], 0.0, self.p)
+        else:
+            ts, r, q, v, w, uff = self.ref
+            ref = NmpcReference.from_samples(t, ts, r, self.p, q=q, v=v, w=w, u_ff=uff)
+        sol = self.core.solve(self.x, ref)
+        self.tick += 1
+        missed = sol.solve_time_ms > self.p.deadline_ms
+        self.misses += int(missed)
+        self.fallbacks += int(sol.fallback)
+        if sol.fallback:
+            self.diag.count("fallbacks")
+            self.diag.status(WARN if self.core.consecutive_fallbacks < 10 else ERROR, f"fallback: {sol.status}")
+        else:
+            self.diag.status(OK, "ok")
+        u = sol.u0
+        if finite(u):
+            w = WrenchStamped()
+            w.header.stamp = self.get_clock().now().to_msg()
+            w.header.frame_id = T.BODY_FRAME
+            w.wrench.torque.x, w.wrench.torque.y, w.wrench.torque.z = (float(x) for x in u[:3])
+            w.wrench.force.z = float(u[3])
+            self.pub.publish(w)
+        st = SolverStats()
+        st.header.stamp = self.get_clock().now().to_msg()
+        st.solver = f"nmpc/{self.p.solver.scheme}"
+        st.solve_time_ms = float(sol.solve_time_ms)
+        st.deadline_ms = float(self.p.deadline_ms)
+        st.iterations = int(getattr(sol, "qp_iterations", 0) or 0)
+        st.status = str(sol.status)
+        st.fallback = bool(sol.fallback)
+        st.deadline_missed = bool(missed)
+        st.tick = self.tick
+        st.deadline_misses = self.misses
+        st.fallbacks = self.fallbacks
+        st.cost = float(sol.cost) if np.isfinite(sol.cost) else -1.0
+        self.stats_pub.publish(st)
+        if self.tick % self._path_every == 0 and sol.X is not None:
+            self._publish_path(sol.X, t)
+
+    def _publish_path(self, X, t) -> None:
+        path = Path()
+        path.header.stamp = self.get_clock().now().to_msg()
+        path.header.frame_id = T.WORLD_FRAME
+        times = t + self.core.times
+        for k in range(0, len(X), 5):
+            ps = PoseStamped()
+            ps.header.frame_id = T.WORLD_FRAME
+            sec = int(times[k]); ps.header.stamp.sec = sec; ps.header.stamp.nanosec = int((times[k] - sec) * 1e9)
+            ps.pose.position.x, ps.pose.position.y, ps.pose.position.z = (float(v) for v in X[k, 0:3])
+            o = ps.pose.orientation
+            o.x, o.y, o.z, o.w = (float(v) for v in X[k, 3:7])
+            path.poses.append(ps)
+        self.path_pub.publish(path)
+
+
+def main(argv=None):
+    return run_node(NmpcNode, argv)
