@@ -58,8 +58,9 @@ class NmpcParams:
     horizon_s: float = param(2.0, gt=0, hi=20, unit="s", doc="used by the geometric grid only")
     weights: NmpcWeights = section(NmpcWeights)
     # 4-D box approximation of the admissible input set (thesis 4.8.1: "approximated as a 4D
-    # hyperrectangle").  ASSUMED numbers; every corner of the default box is feasible for six
-    # unidirectional motors of Table 4.2 at arm length 0.26 m (checked in tests).
+    # hyperrectangle").  ASSUMED numbers; every corner of the default box is feasible for the six
+    # bidirectional motors of Table 4.2 at arm length 0.26 m (checked in tests), not for
+    # unidirectional ones (use the "unidirectional" preset there).
     u_min: tuple[float, ...] = param([-1.2, -1.2, -0.15, 5.0], length=4, assumed=True,
                                      unit="N m, N m, N m, N")
     u_max: tuple[float, ...] = param([1.2, 1.2, 0.15, 35.0], length=4, assumed=True,
@@ -124,6 +125,8 @@ PRESETS: dict[str, dict] = {
              "weights.q_q": [0.0, 0.0, 0.0], "weights.qN_q": [0.0, 0.0, 0.0],
              "weights.q_w": [5.0, 5.0, 5.0], "weights.qN_w": [5.0, 5.0, 5.0],
              "weights.r_u": [1.0, 1.0, 1.0, 1.0]},
+    # input box every corner of which six unidirectional motors (Table 4.2) can produce
+    "unidirectional": {"u_min": [-0.8, -0.8, -0.1, 8.0], "u_max": [0.8, 0.8, 0.1, 36.0]},
     # mixed: altitude + attitude (horizontal position free), e.g. manual-assisted flight
     "mixed_altitude_attitude": {"weights.q_r": [0.0, 0.0, 15.0], "weights.qN_r": [0.0, 0.0, 15.0],
                                 "weights.q_v": [0.0, 0.0, 1.0], "weights.qN_v": [0.0, 0.0, 1.0],
@@ -145,19 +148,26 @@ def default_params() -> NmpcParams:
     return P.build(NmpcParams, {})
 
 
-def box_corners_feasible(p: NmpcParams, bidirectional: bool = False) -> bool:
-    """Are all 16 corners of the input box producible by 6 motors within their thrust limits?"""
+def box_corners_feasible(p: NmpcParams, bidirectional: bool | None = None) -> bool:
+    """Are all 16 corners of the input box producible by the 6 motors within their thrust limits?
+
+    Unidirectional: exact LP with A(d=0).  Bidirectional: each motor may use its normal
+    ([f_min+, f_max+], k_M+) and inverted ([f_min-, f_max-], k_M-) range, an LP relaxation of the
+    64 direction patterns of eq 4.7 (it also admits mixtures of the two ranges).
+    """
     from scipy.optimize import linprog
 
     v = p.vehicle
     prop = v.propulsion
-    A = allocation_matrix(v.arm_length_m, prop)
-    lo = prop.f_min_neg if bidirectional else prop.f_min_pos
-    hi = prop.f_max_pos
-    # with reversed motors k_M changes; for the unidirectional check A(d=0) is exact
+    bid = prop.bidirectional if bidirectional is None else bidirectional
+    A = allocation_matrix(v.arm_length_m, prop, [False] * 6)
+    bounds = [(prop.f_min_pos, prop.f_max_pos)] * 6
+    if bid:
+        A = np.hstack([A, allocation_matrix(v.arm_length_m, prop, [True] * 6)])
+        bounds += [(prop.f_min_neg, prop.f_max_neg)] * 6
     for bits in range(16):
         u = np.array([p.u_max[i] if (bits >> i) & 1 else p.u_min[i] for i in range(4)])
-        r = linprog(np.zeros(6), A_eq=A, b_eq=u, bounds=[(lo, hi)] * 6, method="highs")
+        r = linprog(np.zeros(A.shape[1]), A_eq=A, b_eq=u, bounds=bounds, method="highs")
         if r.status != 0:
             return False
     return True
