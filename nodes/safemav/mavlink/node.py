@@ -1,0 +1,548 @@
+"""MAVLink node: the graph's link to the PixRacer (PX4) flight controller (issue 4).
+
+In (from PX4, NED/FRD converted to ENU/FLU here and nowhere else):
+
+* HIGHRES_IMU → ``/imu`` (sensor_msgs/Imu, stamped with the graph clock at receive time; the
+  orientation is the latest fresh ATTITUDE_QUATERNION, else ``orientation_covariance[0] = -1``)
+* ATTITUDE_QUATERNION → ``/fcu/attitude`` (geometry_msgs/QuaternionStamped, q_WB ENU/FLU)
+* BATTERY_STATUS (SYS_STATUS when no BATTERY_STATUS) → ``/battery`` (sensor_msgs/BatteryState);
+  the filtered voltage feeds the thrust models
+* HEARTBEAT → armed / flight mode / link state in ``/fcu/state`` (FcuState, latched, 2 Hz + on change)
+* STATUSTEXT → log and ``/diagnostics`` events; malformed frames are counted (rx_errors)
+
+Out (parameter ``output_mode``):
+
+* ``attitude``: ``/attitude_setpoint`` (AttitudeThrust) → SET_ATTITUDE_TARGET, q in NED/FRD,
+  thrust normalised through the battery-voltage thrust model (core.collective_thrust_command).
+  ``use_rates`` sends the feed-forward body rates too (type_mask 0), else rates are ignored.
+* ``motors``: ``/motor_commands`` (MotorCommands, N per motor) → eq 2.8 → eq 2.9 at the measured
+  voltage → SET_ACTUATOR_CONTROL_TARGET group 0 controls 0..5 (negative = reversed rotation), in
+  the PX4 output order given by ``motor_to_output``.  **Firmware**: stock PX4 ≥ 1.14 removed
+  SET_ACTUATOR_CONTROL_TARGET (and group-0 pass-through mixers with it).  Motor mode needs PX4 ≤ 1.13
+  with a pass-through mixer that maps actuator_controls_0[0..5] straight to the six ESC outputs
+  (and bidirectional/3D ESCs, e.g. DShot 3D, for negative commands), or a thesis-like custom firmware
+  with bidirectional ESC support.  Attitude mode works on every PX4.
+
+Every fresh setpoint is forwarded immediately (lockstep simulators advance on it) and the last one
+is repeated at ``stream_rate_hz`` (≥ 20 Hz; PX4 needs > 2 Hz to stay in OFFBOARD) while it is younger
+than ``max_command_age_s``.  Older setpoints are never sent (counted as stale); when the controllers
+stop, streaming stops and PX4's own offboard-loss failsafe (COM_OBL_ACT after COM_OF_LOSS_T) takes
+over.  The time field of each setpoint carries its header stamp (graph clock, µs / ms), so a
+simulator can tell a repeat from a new tick.
+
+Services: ``/fcu/arm`` (Arm; with ``offboard_on_arm`` an arm request first enters OFFBOARD) and
+``/fcu/offboard`` (std_srvs/SetBool: true = OFFBOARD, false = AUTO.LOITER), both with COMMAND_ACK,
+retries and timeouts; they are coroutines, so the executor keeps running while they wait.
+
+Link health: no FCU heartbeat for ``heartbeat_timeout_s`` → link lost (FcuState.connected false,
+/diagnostics ERROR); the link thread reopens the connection every ``reconnect_period_s`` until the FCU
+is heard again.
+"""
+from __future__ import annotations
+
+import math
+import queue
+import time
+
+import numpy as np
+from geometry_msgs.msg import QuaternionStamped
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock, ClockType
+from rclpy.task import Future
+from safemav_interfaces.msg import AttitudeThrust, FcuState, MotorCommands
+from safemav_interfaces.srv import Arm
+from sensor_msgs.msg import BatteryState, Imu
+from std_srvs.srv import SetBool
+
+from safemav.common import topics
+from safemav.common.rosnode import (ERROR, OK, QOS_LATCHED, QOS_STREAM, WARN, SafemavNode, run_node,
+                                    stamp_to_s)
+
+from . import core as C
+from .link import MavLink, mavlink
+
+# Not (yet) in safemav.common.topics: owned by this node.
+FCU_ATTITUDE = "/fcu/attitude"        # geometry_msgs/QuaternionStamped, q_WB (ENU/FLU), ~50 Hz
+SRV_OFFBOARD = "/fcu/offboard"        # std_srvs/SetBool: true → OFFBOARD, false → AUTO.LOITER
+
+_MAX_DRAIN = 2000          # messages handled per wake-up (the rest on the next one)
+_EVENTS_PER_S = 10         # STATUSTEXT / error events published per second at most
+
+
+class MavlinkNode(SafemavNode):
+    schema = C.MavlinkParams
+
+    def __init__(self, overrides: dict | None = None, **kwargs):
+        super().__init__("mavlink", overrides=overrides, **kwargs)
+        p: C.MavlinkParams = self.p
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self.monitor = C.LinkMonitor(p.heartbeat_timeout_s)
+        self.tracker = C.CommandTracker(p.command_timeout_s, p.command_retries)
+        self.gate = C.SetpointGate(p.max_command_age_s, p.max_future_stamp_s)
+        self.voltage = C.VoltageFilter(p.voltage_filter_tau_s, p.voltage_min_v, p.voltage_max_v,
+                                       p.battery_timeout_s, p.nominal_voltage_v)
+        self.imu_rate = C.RateEstimator()
+        self._futures: dict[int, Future] = {}
+        self.armed = False
+        self.custom_mode = 0
+        self.mode = "UNKNOWN"
+        self._attitude = None            # (q_WB, t_mono)
+        self._t_battery_status = -math.inf
+        self._t_last_setpoint_tx = -math.inf
+        self._stale = 0
+        self._last_state_key = None
+        self._event_budget = (0.0, 0)
+        self._t0 = time.monotonic()
+
+        self.pub_imu = self.create_publisher(Imu, topics.IMU, QOS_STREAM)
+        self.pub_att = self.create_publisher(QuaternionStamped, FCU_ATTITUDE, QOS_STREAM)
+        self.pub_bat = self.create_publisher(BatteryState, topics.BATTERY, 10)
+        self.pub_state = self.create_publisher(FcuState, topics.FCU_STATE, QOS_LATCHED)
+        self.create_subscription(AttitudeThrust, topics.ATTITUDE_SETPOINT, self._on_attitude_setpoint, QOS_STREAM)
+        self.create_subscription(MotorCommands, topics.MOTOR_COMMANDS, self._on_motor_commands, QOS_STREAM)
+        # Services wait for ACKs as coroutines: their own group, so the rest keeps running meanwhile.
+        self._srv_group = MutuallyExclusiveCallbackGroup()
+        self.create_service(Arm, topics.SRV_ARM, self._srv_arm, callback_group=self._srv_group)
+        self.create_service(SetBool, SRV_OFFBOARD, self._srv_offboard, callback_group=self._srv_group)
+
+        self._gc = self.create_guard_condition(self._drain)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0 / p.stream_rate_hz, self._keepalive)          # graph clock (sim time aware)
+        self.create_timer(0.05, self._poll, clock=steady)                     # link health, command retries
+        self.create_timer(1.0 / p.fcu_state_rate_hz, self._publish_state, clock=steady)
+
+        self.link = MavLink(p.url, p.source_system, p.source_component, p.target_system,
+                            on_message=self._rx_message, on_error=self._rx_error,
+                            heartbeat_period_s=1.0 / p.heartbeat_rate_hz,
+                            reconnect_period_s=p.reconnect_period_s, link_timeout_s=p.heartbeat_timeout_s)
+        self.link.start()
+        if not self.link.is_open:
+            self.diag.event(ERROR, f"cannot open {p.url}: {self.link.last_open_error}; retrying")
+        self.diag.set("url", p.url)
+        self.diag.set("output_mode", p.output_mode)
+        self.diag.status(WARN, "waiting for FCU heartbeat")
+        self.get_logger().info(f"MAVLink on {p.url}, output mode {p.output_mode}")
+
+    # ================================================================== receive side (link thread)
+    def _rx_message(self, msg, t_mono: float) -> None:
+        self._q.put(("msg", msg, t_mono, self.get_clock().now()))
+        self._gc.trigger()
+
+    def _rx_error(self, kind: str, detail: str) -> None:
+        self._q.put(("err", kind, detail, None))
+        self._gc.trigger()
+
+    # ================================================================== node thread
+    def _drain(self) -> None:
+        for _ in range(_MAX_DRAIN):
+            try:
+                kind, a, b, c = self._q.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                if kind == "msg":
+                    self._dispatch(a, b, c)
+                else:
+                    self.diag.count(f"rx_{a}_errors")
+                    self._throttled_event(WARN, f"MAVLink {a} error: {b}", log_only=True)
+            except Exception as e:   # no input may kill the node
+                self.diag.count("handler_errors")
+                self._throttled_event(WARN, f"error handling {getattr(a, 'get_type', lambda: '?')()}: "
+                                      f"{type(e).__name__}: {e}", log_only=True)
+        self._gc.trigger()   # more left: come back after other callbacks had their turn
+
+    def _dispatch(self, msg, t_mono: float, rx_time) -> None:
+        mtype = msg.get_type()
+        if msg.get_srcSystem() != self.p.target_system:
+            self.diag.count("foreign_messages")
+            return
+        handler = self._handlers.get(mtype)
+        if handler is None:
+            self.diag.count("unhandled_messages")
+            return
+        handler(self, msg, t_mono, rx_time)
+
+    # ------------------------------------------------------------------ handlers
+    def _on_heartbeat(self, msg, t_mono, rx_time) -> None:
+        if msg.get_srcComponent() != self.p.target_component or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+            self.diag.count("foreign_heartbeats")
+            return
+        tr = self.monitor.on_heartbeat(t_mono)
+        armed, cm = C.is_armed(msg.base_mode), int(msg.custom_mode)
+        mode = C.px4_mode_name(cm)
+        changed = armed != self.armed or cm != self.custom_mode
+        if changed and tr is None:
+            self.diag.event(OK, f"FCU {'armed' if armed else 'disarmed'}, mode {mode}")
+        self.armed, self.custom_mode, self.mode = armed, cm, mode
+        if tr is not None:
+            self.diag.event(OK, f"FCU link {tr} (mode {mode}, {'armed' if armed else 'disarmed'})")
+        if tr is not None or changed:
+            self._update_status()
+            self._publish_state()
+
+    def _on_highres_imu(self, msg, t_mono, rx_time) -> None:
+        try:
+            acc, gyro = C.imu_from_highres([msg.xacc, msg.yacc, msg.zacc], [msg.xgyro, msg.ygyro, msg.zgyro])
+        except ValueError:
+            self.diag.count("rejected_imu")
+            return
+        self.imu_rate.update(msg.time_usec * 1e-6)
+        m = Imu()
+        m.header.stamp = rx_time.to_msg()
+        m.header.frame_id = self.p.imu_frame_id
+        n = self.p.imu_noise
+        att = self._attitude
+        if att is not None and t_mono - att[1] <= self.p.attitude_timeout_s:
+            q = att[0]
+            m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = (float(v) for v in q)
+            m.orientation_covariance = [n.orientation_variance, 0.0, 0.0, 0.0, n.orientation_variance, 0.0,
+                                        0.0, 0.0, n.orientation_variance]
+        else:
+            m.orientation.w = 1.0
+            m.orientation_covariance = [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = (float(v) for v in gyro)
+        m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (float(v) for v in acc)
+        g, a = n.gyro_variance, n.accel_variance
+        m.angular_velocity_covariance = [g, 0.0, 0.0, 0.0, g, 0.0, 0.0, 0.0, g]
+        m.linear_acceleration_covariance = [a, 0.0, 0.0, 0.0, a, 0.0, 0.0, 0.0, a]
+        self.pub_imu.publish(m)
+        self.diag.count("imu_published")
+
+    def _on_attitude_quaternion(self, msg, t_mono, rx_time) -> None:
+        try:
+            q = C.q_enu_flu_from_px4([msg.q1, msg.q2, msg.q3, msg.q4])
+        except ValueError:
+            self.diag.count("rejected_attitude")
+            return
+        self._attitude = (q, t_mono)
+        m = QuaternionStamped()
+        m.header.stamp = rx_time.to_msg()
+        m.header.frame_id = topics.WORLD_FRAME
+        m.quaternion.x, m.quaternion.y, m.quaternion.z, m.quaternion.w = (float(v) for v in q)
+        self.pub_att.publish(m)
+
+    def _on_battery_status(self, msg, t_mono, rx_time) -> None:
+        v = C.battery_voltage(msg.voltages, getattr(msg, "voltages_ext", ()))
+        self._t_battery_status = t_mono
+        cells = [x / 1000.0 for x in msg.voltages if 0 < x < C.UINT16_MAX]
+        self._battery(v, msg.current_battery, msg.battery_remaining, msg.temperature, cells, t_mono, rx_time)
+
+    def _on_sys_status(self, msg, t_mono, rx_time) -> None:
+        if t_mono - self._t_battery_status <= self.p.battery_timeout_s:
+            return   # BATTERY_STATUS is the better source
+        mv = int(msg.voltage_battery)
+        v = mv / 1000.0 if 0 < mv < C.UINT16_MAX else None
+        self._battery(v, msg.current_battery, msg.battery_remaining, C.INT16_MAX, [], t_mono, rx_time)
+
+    def _battery(self, v, current_ca, remaining, temp_cdeg, cells, t_mono, rx_time) -> None:
+        if not self.voltage.update(v, t_mono):
+            self.diag.count("rejected_battery")
+            return
+        m = BatteryState()
+        m.header.stamp = rx_time.to_msg()
+        m.voltage = float(v)
+        m.current = -current_ca / 100.0 if current_ca != -1 else math.nan   # ROS: negative = discharging
+        m.percentage = remaining / 100.0 if 0 <= remaining <= 100 else math.nan
+        m.temperature = temp_cdeg / 100.0 if temp_cdeg != C.INT16_MAX else math.nan
+        m.charge = m.capacity = m.design_capacity = math.nan
+        m.power_supply_status = BatteryState.POWER_SUPPLY_STATUS_DISCHARGING
+        m.power_supply_health = BatteryState.POWER_SUPPLY_HEALTH_UNKNOWN
+        m.power_supply_technology = BatteryState.POWER_SUPPLY_TECHNOLOGY_LIPO
+        m.present = True
+        m.cell_voltage = [float(c) for c in cells]
+        m.location = "fcu"
+        self.pub_bat.publish(m)
+        vf, _ = self.voltage.get(t_mono)
+        self.diag.set("voltage_v", f"{vf:.3f}")
+
+    def _on_statustext(self, msg, t_mono, rx_time) -> None:
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
+        text = text.rstrip("\x00")
+        sev = int(msg.severity)
+        level = ERROR if sev <= mavlink.MAV_SEVERITY_ERROR else WARN if sev == mavlink.MAV_SEVERITY_WARNING else OK
+        self.diag.count("statustext")
+        self._throttled_event(level, f"FCU: {text}")
+
+    def _on_command_ack(self, msg, t_mono, rx_time) -> None:
+        res = int(msg.result)
+        pc, done, accepted = self.tracker.on_ack(int(msg.command), res, time.monotonic())
+        if pc is None:
+            self.diag.count("unexpected_acks")
+            return
+        if done:
+            self._finish(pc.command, accepted, C.MAV_RESULT.get(res, str(res)))
+
+    _handlers = {
+        "HEARTBEAT": _on_heartbeat,
+        "HIGHRES_IMU": _on_highres_imu,
+        "ATTITUDE_QUATERNION": _on_attitude_quaternion,
+        "BATTERY_STATUS": _on_battery_status,
+        "SYS_STATUS": _on_sys_status,
+        "STATUSTEXT": _on_statustext,
+        "COMMAND_ACK": _on_command_ack,
+    }
+
+    # ================================================================== setpoints out
+    def _stamp_of(self, header, now_s: float) -> float:
+        s = stamp_to_s(header.stamp)
+        return now_s if s == 0.0 else s
+
+    def _on_attitude_setpoint(self, msg: AttitudeThrust) -> None:
+        try:
+            if self.p.output_mode != "attitude":
+                self.diag.count("ignored_attitude_setpoints")
+                return
+            q = np.array([msg.q_wb.x, msg.q_wb.y, msg.q_wb.z, msg.q_wb.w], dtype=float)
+            w = np.array([msg.w_b.x, msg.w_b.y, msg.w_b.z], dtype=float)
+            n = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else math.nan
+            if not (math.isfinite(n) and 0.5 < n < 1.5 and np.all(np.isfinite(w)) and math.isfinite(msg.thrust_n)):
+                self.diag.count("rejected_setpoints")
+                return
+            now = self.now_s()
+            payload = ("attitude", C.px4_q_from_enu_flu(q), C.flu_to_frd(w), float(msg.thrust_n), bool(msg.use_rates))
+            self._offer(payload, self._stamp_of(msg.header, now), now)
+        except Exception as e:
+            self.diag.count("handler_errors")
+            self._throttled_event(WARN, f"attitude setpoint: {type(e).__name__}: {e}", log_only=True)
+
+    def _on_motor_commands(self, msg: MotorCommands) -> None:
+        try:
+            if self.p.output_mode != "motors":
+                self.diag.count("ignored_motor_commands")
+                return
+            f = np.asarray(msg.thrust_n, dtype=float)
+            if f.shape != (6,) or not np.all(np.isfinite(f)):
+                self.diag.count("rejected_setpoints")
+                return
+            now = self.now_s()
+            self._offer(("motors", f), self._stamp_of(msg.header, now), now)
+        except Exception as e:
+            self.diag.count("handler_errors")
+            self._throttled_event(WARN, f"motor commands: {type(e).__name__}: {e}", log_only=True)
+
+    def _offer(self, payload, stamp: float, now: float) -> None:
+        verdict = self.gate.offer(payload, stamp, now)
+        if verdict != "send":
+            self._stale += 1
+            self.diag.count(f"setpoints_{verdict}")
+            return
+        self._send_setpoint(payload, stamp, now)
+
+    def _keepalive(self) -> None:
+        try:
+            now = self.now_s()
+            payload, tr = self.gate.keepalive(now)
+            if tr == "stopped":
+                self._stale += 1
+                self.diag.count("streaming_stops")
+                self.diag.event(WARN, f"no fresh setpoint for {self.p.max_command_age_s} s: streaming stopped, "
+                                      "PX4 offboard-loss failsafe takes over")
+                self._update_status()
+                self._publish_state()
+            if payload is None:
+                return
+            if now - self._t_last_setpoint_tx < 0.9 / self.p.stream_rate_hz:
+                return   # a fresh one just went out
+            self._send_setpoint(payload, self.gate.stamp, now)
+            self.diag.count("setpoints_repeated")
+        except Exception as e:
+            self.diag.count("handler_errors")
+            self._throttled_event(WARN, f"keepalive: {type(e).__name__}: {e}", log_only=True)
+
+    def _send_setpoint(self, payload, stamp: float, now: float) -> None:
+        p = self.p
+        v, measured = self.voltage.get(time.monotonic())
+        t_us = int(round(stamp * 1e6)) & 0xFFFFFFFFFFFFFFFF
+        if payload[0] == "attitude":
+            _, q_px4, w_frd, thrust_n, use_rates = payload
+            c, sat = C.collective_thrust_command(thrust_n, v, p.vehicle)
+            if sat:
+                self.diag.count("thrust_saturated")
+            mask = 0 if use_rates else (C.ATT_IGNORE_ROLL_RATE | C.ATT_IGNORE_PITCH_RATE | C.ATT_IGNORE_YAW_RATE)
+            ok = self.link.send("set_attitude_target", (t_us // 1000) & 0xFFFFFFFF, p.target_system,
+                                p.target_component, mask, q_px4, float(w_frd[0]), float(w_frd[1]),
+                                float(w_frd[2]), c)
+            self.diag.set("thrust_normalized", f"{c:.4f}")
+        else:
+            out = C.motor_controls(payload[1], v, p.vehicle.propulsion, p.motor_to_output)
+            if out.saturated.any():
+                self.diag.count("motor_saturated")
+            if out.reverse_blocked.any():
+                self.diag.count("reverse_blocked")
+            ok = self.link.send("set_actuator_control_target", t_us, 0, p.target_system, p.target_component,
+                                out.controls)
+        if ok:
+            self._t_last_setpoint_tx = now
+            self.diag.count("setpoints_sent")
+        else:
+            self.diag.count("setpoints_not_sent")
+        self.diag.set("voltage_source", "measured" if measured else "nominal")
+
+    # ================================================================== commands
+    def _command(self, command: int, params) -> Future:
+        fut = Future()
+        params = list(params) + [0.0] * (7 - len(params))
+        pc = self.tracker.start(command, params, time.monotonic())
+        if pc is None:
+            fut.set_result((False, "busy: the same command is still waiting for its ACK"))
+            return fut
+        if not self.monitor.connected:
+            self.tracker.cancel(command)
+            fut.set_result((False, f"FCU link {self.monitor.state}"))
+            return fut
+        self._futures[command] = fut
+        self._send_command(pc)
+        return fut
+
+    def _send_command(self, pc: C.PendingCommand) -> None:
+        self.link.send("command_long", self.p.target_system, self.p.target_component, pc.command,
+                       pc.confirmation, *pc.params)
+        self.diag.count("commands_sent")
+
+    def _finish(self, command: int, ok: bool, text: str) -> None:
+        fut = self._futures.pop(command, None)
+        if fut is not None and not fut.done():
+            fut.set_result((ok, text))
+
+    async def _set_mode(self, main: int, sub: int = 0):
+        return await self._command(C.MAV_CMD_DO_SET_MODE, [C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub])
+
+    async def _enter_offboard(self):
+        if self.mode == "OFFBOARD":
+            return True, "already OFFBOARD"
+        if not self.gate.fresh(self.now_s()):
+            return False, "no fresh setpoint stream (PX4 refuses OFFBOARD without one)"
+        return await self._set_mode(C.PX4_MAIN_OFFBOARD)
+
+    async def _srv_arm(self, req, resp):
+        try:
+            if req.arm and self.p.offboard_on_arm:
+                ok, text = await self._enter_offboard()
+                if not ok:
+                    resp.success, resp.message = False, f"OFFBOARD: {text}"
+                    return resp
+            ok, text = await self._command(C.MAV_CMD_COMPONENT_ARM_DISARM,
+                                           [1.0 if req.arm else 0.0, C.ARM_FORCE_MAGIC if req.force else 0.0])
+            resp.success, resp.message = bool(ok), f"{'arm' if req.arm else 'disarm'}: {text}"
+        except Exception as e:
+            resp.success, resp.message = False, f"{type(e).__name__}: {e}"
+        self.diag.event(OK if resp.success else WARN, f"arm request ({req.arm}): {resp.message}")
+        return resp
+
+    async def _srv_offboard(self, req, resp):
+        try:
+            if req.data:
+                ok, text = await self._enter_offboard()
+            else:
+                ok, text = await self._set_mode(C.PX4_MAIN_AUTO, C.PX4_AUTO_LOITER)
+            resp.success, resp.message = bool(ok), text
+        except Exception as e:
+            resp.success, resp.message = False, f"{type(e).__name__}: {e}"
+        self.diag.event(OK if resp.success else WARN, f"offboard request ({req.data}): {resp.message}")
+        return resp
+
+    # ================================================================== periodic
+    def _poll(self) -> None:
+        try:
+            t = time.monotonic()
+            for action, pc in self.tracker.poll(t):
+                if action == "resend":
+                    self.diag.count("command_retries")
+                    self._send_command(pc)
+                else:
+                    self.diag.count("command_timeouts")
+                    self._finish(pc.command, False, f"no COMMAND_ACK after {pc.attempts} attempts")
+            tr = self.monitor.poll(t)
+            if tr is not None:
+                self.diag.event(ERROR, f"FCU link lost: no heartbeat for {self.p.heartbeat_timeout_s} s; "
+                                       "reconnecting")
+                self.link.request_reconnect()
+                for cmd in list(self._futures):
+                    self.tracker.cancel(cmd)
+                    self._finish(cmd, False, "FCU link lost")
+                self._update_status()
+                self._publish_state()
+        except Exception as e:
+            self.diag.count("handler_errors")
+            self._throttled_event(WARN, f"poll: {type(e).__name__}: {e}", log_only=True)
+
+    def _output_state(self, now: float) -> str:
+        return self.p.output_mode if self.gate.fresh(now) else "none"
+
+    def _update_status(self) -> None:
+        if not self.monitor.connected:
+            self.diag.status(ERROR if self.monitor.state == "lost" else WARN,
+                             "FCU link lost" if self.monitor.state == "lost" else "waiting for FCU heartbeat",
+                             publish_now=True)
+        elif self.p.output_mode != "none" and self.mode == "OFFBOARD" and not self.gate.streaming:
+            self.diag.status(WARN, "OFFBOARD without fresh setpoints: streaming stopped", publish_now=True)
+        else:
+            self.diag.status(OK, f"{self.mode}, {'armed' if self.armed else 'disarmed'}", publish_now=True)
+
+    def fcu_state(self) -> FcuState:
+        t = time.monotonic()
+        s = FcuState()
+        s.header.stamp = self.get_clock().now().to_msg()
+        s.connected = self.monitor.connected
+        s.armed = self.armed
+        s.mode = self.mode
+        s.custom_mode = self.custom_mode
+        s.output_mode = self._output_state(self.now_s())
+        age = self.monitor.age(t)
+        s.heartbeat_age_s = age if math.isfinite(age) else -1.0
+        s.imu_rate_hz = float(self.imu_rate.rate_hz)
+        s.rx_messages = self.link.rx
+        s.rx_errors = self.link.rx_errors
+        s.tx_messages = self.link.tx
+        s.stale_commands_dropped = self._stale
+        return s
+
+    def _publish_state(self) -> None:
+        try:
+            s = self.fcu_state()
+            self.pub_state.publish(s)
+            self.diag.set("link", self.monitor.state)
+            self.diag.set("mode", s.mode)
+            self.diag.set("armed", s.armed)
+            self.diag.set("streaming", s.output_mode)
+            self.diag.set("imu_rate_hz", f"{s.imu_rate_hz:.1f}")
+            self.diag.set("rx_messages", s.rx_messages)
+            self.diag.set("rx_errors", s.rx_errors)
+            self.diag.set("tx_messages", s.tx_messages)
+            self.diag.set("reconnects", self.link.reconnects)
+            self.diag.set("stale_commands_dropped", s.stale_commands_dropped)
+            key = (s.connected, s.armed, s.mode, s.output_mode)
+            if key != self._last_state_key:
+                self._last_state_key = key
+                self._update_status()
+        except Exception as e:
+            self.diag.count("handler_errors")
+            self._throttled_event(WARN, f"state: {type(e).__name__}: {e}", log_only=True)
+
+    def _throttled_event(self, level, text: str, log_only: bool = False) -> None:
+        t = time.monotonic()
+        t0, n = self._event_budget
+        if t - t0 >= 1.0:
+            t0, n = t, 0
+        if n >= _EVENTS_PER_S:
+            self._event_budget = (t0, n)
+            self.diag.count("events_suppressed")
+            return
+        self._event_budget = (t0, n + 1)
+        if log_only:
+            self.get_logger().warning(text)
+        else:
+            self.diag.event(level, text)
+
+    def close(self) -> None:
+        link = getattr(self, "link", None)
+        if link is not None:
+            link.close()
+
+
+def main(argv=None):
+    return run_node(MavlinkNode, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
