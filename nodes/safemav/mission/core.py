@@ -113,6 +113,7 @@ class Mission:
         self.arrivals: list[float] = []
         self.wp_index = 0
         self._started = False
+        self._auto_done = False
         self._t_first = None
         self._touch_since = None
         self._changed = False
@@ -180,9 +181,10 @@ class Mission:
         if self._t_first is None:
             self._t_first = t
         if self.state == IDLE:
-            if view.connected and p.auto_start and not self._started and t - self._t_first >= p.start_delay_s:
+            if view.connected and p.auto_start and not self._auto_done and t - self._t_first >= p.start_delay_s:
+                self._auto_done = True          # auto-start once; after a failed start the operator decides
                 self.command(t, "start")
-            elif view.connected:
+            elif view.connected and not self._auto_done:
                 self.reason = "ready" if not p.auto_start else f"starting in {p.start_delay_s - (t - self._t_first):.1f} s"
             self.traj = Trajectory.hold(t, view.r_WB, view.yaw)
         elif self.state == ARMING:
@@ -197,7 +199,7 @@ class Mission:
         elif self.state in FLYING and not view.armed:
             self._go(t, LANDED if self.state in (LAND, ABORT) else IDLE, "vehicle disarmed")
         elif self.state == TAKEOFF:
-            if t >= self.traj.t_end and abs(view.r_WB[2] - p.takeoff_altitude_m) < 0.3:
+            if t >= self.traj.t_end and np.linalg.norm(view.r_WB - self._takeoff_target) < 0.3:
                 self._begin_mission(t, view)
         elif self.state == WAYPOINT:
             while self.wp_index < len(self.arrivals) and t >= self.arrivals[self.wp_index]:
@@ -237,6 +239,7 @@ class Mission:
         seg = Segment(t, start, top, view.yaw, yaw1, p.takeoff_speed_mps, p.max_accel_mps2,
                       math.radians(p.yaw_rate_dps))
         self.traj = Trajectory([seg])
+        self._takeoff_target = top
         self._go(t, TAKEOFF, "armed in offboard")
 
     def _begin_mission(self, t: float, view: VehicleView) -> None:

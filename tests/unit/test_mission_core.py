@@ -1,0 +1,115 @@
+"""Mission state machine and reference trajectories (pure core)."""
+import math
+
+import numpy as np
+import pytest
+
+from safemav.common import params as P
+from safemav.mission.core import (ARMING, HOLD, IDLE, LAND, LANDED, TAKEOFF, WAYPOINT, Mission, MissionParams,
+                                  VehicleView)
+from safemav.mission.trajectory import Segment, waypoint_trajectory
+
+
+def fly(p: MissionParams, t_end=60.0, dt=0.05, on_state=None):
+    """Run the mission against a vehicle that tracks the reference perfectly (ground at z = 0)."""
+    m = Mission(p)
+    v = VehicleView(np.zeros(3), np.zeros(3), 0.0, armed=False, offboard=False)
+    states, t = [], 0.0
+    for k in range(int(t_end / dt)):
+        t = k * dt
+        out = m.update(t, v)
+        if out.request_arm is True:
+            v.armed = v.offboard = True
+        if out.request_arm is False:
+            v.armed = v.offboard = False
+        if out.reference is not None and v.armed:
+            r = out.reference.r[0].copy()
+            r[2] = max(r[2], 0.0)
+            v.v_WB = (r - v.r_WB) / dt
+            v.r_WB, v.yaw = r, out.reference.yaw[0]
+        if out.changed:
+            states.append((round(t, 2), out.state))
+        if on_state:
+            on_state(t, m, out, v)
+    return m, states
+
+
+def test_showcase_mission_visits_every_state_and_lands():
+    p = P.build(MissionParams, {})
+    m, states = fly(p, t_end=80)
+    seq = [s for _, s in states]
+    assert seq[:5] == [ARMING, TAKEOFF, WAYPOINT, LAND, LANDED]
+    assert m.wp_index == 4
+
+
+def test_reference_passes_through_every_waypoint():
+    p = P.build(MissionParams, {})
+    seen = []
+
+    def check(t, m, out, v):
+        if out.state == WAYPOINT:
+            seen.append(out.reference.r[0].copy())
+    fly(p, t_end=60, on_state=check)
+    seen = np.array(seen)
+    for wp in p.waypoint_list():
+        assert np.min(np.linalg.norm(seen - np.array(wp[:3]), axis=1)) < 0.05
+
+
+def test_trapezoid_respects_speed_and_acceleration_limits():
+    seg = Segment(0.0, [0, 0, 1], [3, 4, 1], 0.0, math.pi / 2, v_max=1.0, a_max=0.5, yaw_rate=0.3)
+    ts = np.arange(0, seg.duration + 1, 0.01)
+    P_ = np.array([seg.sample(t)[0] for t in ts])
+    V = np.array([seg.sample(t)[1] for t in ts])
+    assert np.allclose(P_[-1], [3, 4, 1])
+    assert np.max(np.linalg.norm(V, axis=1)) <= 1.0 + 1e-9
+    acc = np.linalg.norm(np.diff(V, axis=0), axis=1) / 0.01
+    assert acc.max() <= 0.5 + 1e-6
+    # the finite-difference of position matches the reported velocity
+    assert np.allclose(np.diff(P_, axis=0) / 0.01, V[:-1], atol=0.01)
+
+
+def test_commands_follow_mode_rules():
+    p = P.build(MissionParams, {"auto_start": (False, "test")})
+    m = Mission(p)
+    v = VehicleView(np.zeros(3), np.zeros(3), 0.0, armed=False, offboard=False)
+    m.update(0.0, v)
+    ok, msg = m.command(0.1, "land")
+    assert not ok and "flying" in msg
+    ok, _ = m.command(0.2, "start")
+    assert ok and m.state == ARMING
+    v.armed = v.offboard = True
+    m.update(0.3, v)
+    assert m.state == TAKEOFF
+    ok, msg = m.command(0.4, "goto", np.array([100.0, 0, 2, 0]))
+    assert not ok and "geofence" in msg
+    ok, _ = m.command(0.5, "hold")
+    assert ok and m.state == HOLD
+    ok, _ = m.command(0.6, "land")
+    assert ok and m.state == LAND
+    assert not m.command(0.7, "fly-to-the-moon")[0]
+
+
+def test_arming_timeout_returns_to_idle():
+    p = P.build(MissionParams, {"arm_timeout_s": (2.0, "test")})
+    m = Mission(p)
+    v = VehicleView(np.zeros(3), np.zeros(3), 0.0, armed=False, offboard=False)
+    for k in range(100):
+        m.update(k * 0.05, v)
+    assert m.state == IDLE and "timed out" in m.reason
+
+
+def test_step_mission_jumps_at_the_configured_time():
+    p = P.build(MissionParams, {"mission": ("step", "test")})
+    jump = []
+
+    def check(t, m, out, v):
+        if out.state == WAYPOINT and not jump and np.linalg.norm(out.reference.r[0] - [-1, 0, 1]) < 1e-9:
+            jump.append((t, out.reference.yaw[0]))
+    fly(p, t_end=30, on_state=check)
+    assert jump and abs(abs(jump[0][1]) - math.pi) < 1e-6
+
+
+def test_waypoints_outside_geofence_are_a_parameter_error():
+    with pytest.raises(P.ParamError) as e:
+        P.build(MissionParams, {"waypoints": ([0, 0, 2, 0, 50, 0, 2, 0], "mission.yaml")})
+    assert "geofence" in str(e.value) and "mission.yaml" in str(e.value)
