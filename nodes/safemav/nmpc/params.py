@@ -39,8 +39,8 @@ class NmpcSolver:
     qp_mode: str = param("speed_abs", choices=["speed_abs", "speed", "balance", "robust"])
     qp_iter_max: int = param(30, lo=1, hi=500)
     qp_tol: float = param(1e-4, gt=0, lt=1)
-    qp_mu0: float = param(100.0, gt=0)
-    n_cond: int = param(20, lo=0, hi=10000, doc="partial condensing into this many blocks (0 = none)")
+    qp_mu0: float = param(1.0, gt=0, doc="initial barrier parameter (1 gave the fewest IPM iterations here)")
+    n_cond: int = param(40, lo=0, hi=10000, doc="partial condensing into this many blocks (0 = none)")
     ric_alg: int = param(0, choices=[0, 1], doc="0 classical Riccati, 1 square-root")
     hpipm_dir: str = param("auto", doc="'auto' (AVX2 build if installed, see safemav.nmpc.backend), 'casadi' "
                                         "(bundled generic build) or a prefix with lib/libhpipm.so, "

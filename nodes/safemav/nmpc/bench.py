@@ -1,0 +1,113 @@
+"""``safemav bench nmpc``: closed-loop solve times of the quaternion NMPC vs CasADi + IPOPT.
+
+Scenario (thesis 4.8.1): hover at (1, 0, 3) yaw 0, at t = 0.2 s the reference jumps to
+(-1, 0, 1) yaw 180°; 320 control ticks at 100 Hz, plant RK4 at 1 kHz with a physical inertia
+(Jz = 0.062, the model keeps Table 4.2).  Times are wall-clock of ``Nmpc.solve`` (Python call,
+validation, reference handling, C linearisation, HPIPM QP).
+
+Variants (each in its own process, because only one HPIPM build can be loaded per process) are
+run unless ``quick``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+BEST: dict = {}          # the defaults of NmpcParams are the best scheme found
+VARIANTS: dict[str, dict] = {
+    "no_partial_condensing": {"solver.n_cond": 0},
+    "n_cond_20": {"solver.n_cond": 20},
+    "casadi_generic_blasfeo_n_cond_40": {"solver.hpipm_dir": "casadi"},
+    "casadi_generic_blasfeo_no_cond": {"solver.hpipm_dir": "casadi", "solver.n_cond": 0},
+    "qp_mu0_100": {"solver.qp_mu0": 100.0},
+    "geometric_grid_N40_2s": {"time_grid": "geometric", "horizon_steps": 40, "solver.n_cond": 0},
+    "geometric_grid_N60_2s": {"time_grid": "geometric", "horizon_steps": 60, "solver.n_cond": 0},
+}
+
+
+def _stats(ms) -> dict:
+    a = np.asarray(ms, dtype=float)
+    return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
+            "max_ms": float(a.max()), "mean_ms": float(a.mean()), "n": int(a.size)}
+
+
+def _params(overrides: dict):
+    from safemav.common import params as P
+    from safemav.nmpc.params import NmpcParams
+    return P.build(NmpcParams, {k: (v, "bench") for k, v in overrides.items()})
+
+
+def run_rti(overrides: dict, steps: int = 320) -> dict:
+    from safemav.nmpc import closedloop as CL
+    from safemav.nmpc.core import Nmpc
+
+    p = _params(overrides)
+    t0 = time.perf_counter()
+    n = Nmpc(p)
+    build_s = time.perf_counter() - t0
+    sc = CL.Scenario(duration_s=steps * 0.01)
+    n.solve(CL.hover_state(sc.r_start), CL.NmpcReference.hover(sc.r_start, 0.0, p))   # warm-up call
+    n.reset()
+    tr = CL.run(n, sc, CL.Plant())
+    out = _stats(tr.solve_ms)
+    out.update({"settle_time_s": tr.settle_time_s, "settled": bool(tr.settled),
+                "fallbacks": int(tr.fallback.sum()), "qp_iter_median": float(np.median(tr.qp_iter)),
+                "qp_iter_max": int(tr.qp_iter.max()), "backend": n.backend, "N": p.horizon_steps,
+                "n_cond": p.solver.n_cond, "time_grid": p.time_grid, "build_s": round(build_s, 3),
+                "compiled": bool(n.build_info.compiled), "overrides": overrides})
+    return out
+
+
+def run_ipopt(steps: int = 40) -> dict:
+    from safemav.nmpc import closedloop as CL
+    from safemav.nmpc.ipopt_baseline import IpoptNmpc
+
+    p = _params({})
+    n = IpoptNmpc(p)
+    # same scenario, step early so most of the (fewer) ticks are the hard part
+    sc = CL.Scenario(t_step_s=0.05, duration_s=steps * 0.01)
+    tr = CL.run(n, sc, CL.Plant())
+    out = _stats(tr.solve_ms)
+    out.update({"iter_median": float(np.median(tr.qp_iter)), "failures": int(tr.fallback.sum()),
+                "N": p.horizon_steps, "solver": "casadi nlpsol ipopt (warm-started, exact Hessian)"})
+    return out
+
+
+def _subprocess(name: str, overrides: dict, steps: int) -> dict:
+    code = ("import json,sys; from safemav.nmpc.bench import run_rti; "
+            f"print('@@' + json.dumps(run_rti(json.loads(sys.argv[1]), {steps})))")
+    r = subprocess.run([sys.executable, "-c", code, json.dumps(overrides)], capture_output=True,
+                       text=True, timeout=300, env=dict(os.environ))
+    for line in r.stdout.splitlines():
+        if line.startswith("@@"):
+            return json.loads(line[2:])
+    return {"error": (r.stderr or r.stdout)[-500:]}
+
+
+def bench(name: str = "nmpc", quick: bool = False) -> dict:
+    if name != "nmpc":
+        raise ValueError(f"unknown benchmark {name!r} (this module provides 'nmpc')")
+    steps = 120 if quick else 320
+    ipopt = run_ipopt(10 if quick else 40)
+    best = run_rti(BEST, steps)
+    out = {"name": "nmpc", "scheme": "RTI (1 Gauss-Newton QP/tick) + direct HPIPM, x0 eliminated, "
+                                     f"partial condensing {best['n_cond']}",
+           "median_ms": best["median_ms"], "p99_ms": best["p99_ms"], "n": best["n"],
+           "max_ms": best["max_ms"], "settle_time_s": best["settle_time_s"], "settled": best["settled"],
+           "fallbacks": best["fallbacks"], "backend": best["backend"], "N": best["N"],
+           "qp_iter_median": best["qp_iter_median"], "qp_iter_max": best["qp_iter_max"],
+           "baseline": ipopt, "ratio_baseline_over_best_median": ipopt["median_ms"] / best["median_ms"],
+           "ratio_baseline_over_best_p99": ipopt["p99_ms"] / best["p99_ms"],
+           "thesis_ms": {"mean": 5.2, "std": 0.6}}
+    if not quick:
+        out["variants"] = {k: _subprocess(k, v, steps) for k, v in VARIANTS.items()}
+    return out
+
+
+if __name__ == "__main__":  # pragma: no cover
+    print(json.dumps(bench("nmpc", quick="--quick" in sys.argv), indent=1))
