@@ -91,6 +91,7 @@ def read_file(path: str | Path, node_name: str | None = None) -> Flat:
     for node_key in ("/**", node_name):
         if node_key is None or node_key not in doc:
             continue
+        ksrc = f"{src} [/**]" if node_key == "/**" else src
         block = doc[node_key]
         if not isinstance(block, dict) or "ros__parameters" not in block:
             raise ParamError(src, str(node_key), block, "must contain a 'ros__parameters' mapping")
@@ -98,7 +99,7 @@ def read_file(path: str | Path, node_name: str | None = None) -> Flat:
         if not isinstance(params, dict):
             raise ParamError(src, f"{node_key}.ros__parameters", params, "must be a mapping")
         for k, v in flatten(params).items():
-            out[k] = (v, src)
+            out[k] = (v, ksrc)
     return out
 
 
@@ -197,7 +198,8 @@ def build(cls, flat: Flat, prefix: str = "", strict: bool = True, default_source
     if strict:
         known = set(keys(cls, prefix))
         for k, (v, src) in flat.items():
-            if k.startswith(prefix) and k not in known:
+            # keys every node gets (the /** block) need not all be parameters of this node
+            if k.startswith(prefix) and k not in known and not src.endswith("[/**]"):
                 close = [x for x in known if x.rsplit(".", 1)[-1] == k.rsplit(".", 1)[-1]]
                 hint = f" (did you mean {close[0]}?)" if close else ""
                 raise ParamError(src, k, v, f"is not a parameter of this node{hint}")
