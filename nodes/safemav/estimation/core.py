@@ -18,7 +18,9 @@ Time handling policy
 * A pose stamped at the newest IMU sample is fused directly.  A pose stamped earlier (delayed or
   out of order) is inserted at its stamp: the filter returns to the last state before the stamp,
   re-propagates through the buffered IMU samples and re-applies, in stamp order, every pose of
-  the window (each one gated again).  The result equals the one of in-order, on-time fusion.
+  the window (each one gated again, including those rejected before).  The state therefore equals
+  the one of in-order, on-time fusion; the UpdateResult and the counters report the verdict at
+  arrival.
 * A pose stamped before the oldest buffered state is dropped and counted (``late``).
 * A pose stamped up to ``pose.max_future_s`` after the newest IMU sample is held and fused when
   the IMU reaches its stamp (``UpdateResult.reason == "deferred"``); further ahead it is rejected.
@@ -85,7 +87,7 @@ class Estimate:
 
 
 class _Meas:
-    __slots__ = ("t", "zr", "zq", "new", "result")
+    __slots__ = ("t", "zr", "zq", "new", "result")  # result: (kernel code, NIS) at insertion
 
     def __init__(self, t, zr, zq):
         self.t, self.zr, self.zq = t, zr, zq
@@ -334,11 +336,6 @@ class Eskf:
         self._meas.insert(i, m)
         self._meas_t.insert(i, m.t)
 
-    def _remove_meas(self, m: _Meas):
-        i = self._meas.index(m)
-        del self._meas[i]
-        del self._meas_t[i]
-
     def _prune(self):
         if not self._meas:
             return
@@ -349,15 +346,13 @@ class Eskf:
             del self._meas_t[:i]
 
     def _apply(self, m: _Meas, s: int):
-        """Gate and fuse m into slot s; drop it from the window when rejected."""
+        """Gate and fuse m into slot s.  Rejected poses stay in the window and are gated again on
+        every replay, so the state only depends on the stamps, not on the delivery order."""
         res = K.update(self._X, self._P, s, m.zr, m.zq, self._prm, self.params.pose.chi2_gate, self._nis)
-        nis = float(self._nis[0])
         if m.new:
-            m.result = (res, nis)
-        elif res != 1:
-            self.counters["outliers" if res == 0 else "numerical"] += 1
-        if res != 1:
-            self._remove_meas(m)
+            m.result = (res, float(self._nis[0]))
+        elif res == 1 and m.t > self._t_pose:
+            self._t_pose = m.t
 
     def _finish_new(self, m: _Meas) -> UpdateResult:
         m.new = False
