@@ -1,0 +1,97 @@
+"""Fault node: the motor-health EKF at IMU rate (thesis 4.7).
+
+Inputs: /imu (gyro and body-z specific force), /motor_commands (the allocation's reference thrusts
+f_r), /odometry (to remove the estimator's gyro bias).  Output: /motor_health with L(h) ± 3σ and the
+latched failed flags; a detection is a /diagnostics event.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from nav_msgs.msg import Odometry
+from safemav_interfaces.msg import MotorCommands, MotorHealth
+from sensor_msgs.msg import Imu
+
+from safemav.common import topics as T
+from safemav.common.params import param
+from safemav.common.rosnode import ERROR, OK, QOS_STREAM, SafemavNode, finite, run_node, stamp_to_s
+
+from .core import FaultParams, HealthEkf
+
+
+@dataclass(frozen=True)
+class FaultNodeParams(FaultParams):
+    bias_filter_s: float = param(2.0, gt=0, hi=100, unit="s", doc="time constant of the gyro-bias follower")
+    command_timeout_s: float = param(0.1, gt=0, hi=5, unit="s", doc="no fresh f_r → do not update health")
+
+
+class FaultNode(SafemavNode):
+    schema = FaultNodeParams
+
+    def __init__(self, overrides: dict | None = None, **kwargs):
+        super().__init__("fault", overrides=overrides, **kwargs)
+        self.core = HealthEkf(self.p)
+        self.f_ref = np.zeros(6)
+        self.t_ref = -1e9
+        self.bias = np.zeros(3)
+        self.t_last = None
+        self.last_gyro = {}
+        self.pub = self.create_publisher(MotorHealth, T.MOTOR_HEALTH, QOS_STREAM)
+        self.create_subscription(Imu, T.IMU, self._on_imu, QOS_STREAM)
+        self.create_subscription(MotorCommands, T.MOTOR_COMMANDS, self._on_cmd, QOS_STREAM)
+        self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
+        self.msg = MotorHealth()
+
+    def _on_cmd(self, m: MotorCommands) -> None:
+        f = np.array(m.thrust_n, dtype=float)
+        if f.shape != (6,) or not finite(f):
+            self.diag.count("rejected_commands")
+            return
+        self.f_ref = f
+        self.t_ref = stamp_to_s(m.header.stamp)
+
+    def _on_odom(self, m: Odometry) -> None:
+        g = self.last_gyro.get((m.header.stamp.sec, m.header.stamp.nanosec))
+        if g is None:
+            return
+        w = m.twist.twist.angular
+        b = g - np.array([w.x, w.y, w.z])
+        if finite(b):
+            k = min(1.0, (1.0 / 400.0) / self.p.bias_filter_s)
+            self.bias += k * (b - self.bias)
+
+    def _on_imu(self, m: Imu) -> None:
+        t = stamp_to_s(m.header.stamp)
+        g = np.array([m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z])
+        key = (m.header.stamp.sec, m.header.stamp.nanosec)
+        self.last_gyro[key] = g
+        if len(self.last_gyro) > 8:
+            self.last_gyro.pop(next(iter(self.last_gyro)))
+        if self.t_last is None or t <= self.t_last:
+            self.t_last = t
+            return
+        dt, self.t_last = t - self.t_last, t
+        if t - self.t_ref > self.p.command_timeout_s or not np.any(np.abs(self.f_ref) > 0):
+            return                      # motors not commanded (on the ground / disarmed): nothing to learn
+        est = self.core.step(dt, self.f_ref, g - self.bias, m.linear_acceleration.z)
+        if est.rejected:
+            self.diag.count("rejected_imu")
+            return
+        for i in est.newly_failed:
+            self.diag.event(ERROR, f"motor {i + 1} failed: L(h+3σ) = {est.L_hi[i]:.3f} < {self.p.fail_threshold}")
+        msg = self.msg
+        msg.header.stamp = m.header.stamp
+        msg.health = [float(x) for x in est.L]
+        msg.health_lower = [float(x) for x in est.L_lo]
+        msg.health_upper = [float(x) for x in est.L_hi]
+        msg.failed = [bool(x) for x in est.failed]
+        msg.thrust_est_n = [float(x) for x in est.f]
+        self.pub.publish(msg)
+        self.diag.status(ERROR if est.failed.any() else OK,
+                         "failed: " + ",".join(str(i + 1) for i in np.flatnonzero(est.failed)) if est.failed.any()
+                         else "all motors healthy")
+
+
+def main(argv=None):
+    return run_node(FaultNode, argv)
