@@ -1,0 +1,722 @@
+"""PixRacer emulator: a :class:`~safemav.sim.core.Plant` behind a PX4-like MAVLink 2 endpoint.
+
+It speaks MAVLink 2 over UDP like PX4 on a hexarotor (autopilot MAV_AUTOPILOT_PX4, type
+MAV_TYPE_HEXAROTOR, PX4 custom modes) and converts between the plant's ENU/FLU and PX4's NED/FRD.
+
+Sent: HEARTBEAT 1 Hz, HIGHRES_IMU 400 Hz, ATTITUDE_QUATERNION + ATTITUDE 50 Hz,
+LOCAL_POSITION_NED 30 Hz, EXTENDED_SYS_STATE 5 Hz, BATTERY_STATUS and SYS_STATUS 2 Hz,
+COMMAND_ACK, STATUSTEXT on events, PARAM_VALUE, AUTOPILOT_VERSION, TIMESYNC, MISSION_COUNT.
+Accepted: COMMAND_LONG (ARM_DISARM, DO_SET_MODE, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH,
+SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES), SET_MODE,
+SET_ATTITUDE_TARGET (PX4 attitude → rate control + mixer at 250 Hz), SET_ACTUATOR_CONTROL_TARGET
+(group 0, controls[0..5] = pass-through motor commands in [-1, 1]), SET_POSITION_TARGET_LOCAL_NED,
+MANUAL_CONTROL, PARAM_*, TIMESYNC, MISSION_REQUEST_LIST.  Garbage datagrams are counted, ignored.
+
+Time: lockstep (default) advances the plant in control ticks (10 ms) and, while armed in
+OFFBOARD, only starts the next tick once a new setpoint message arrived since the last tick or
+``lockstep_timeout_s`` of wall time passed (counted in ``stats['lockstep_timeouts']``); otherwise
+it free-runs, at most ``max_speed_factor`` x real time.  ``realtime`` follows the wall clock.
+``on_tick(TickInfo)`` is called after every tick (the sim node publishes /clock, mocap, truth).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import queue
+import select
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+os.environ.setdefault("MAVLINK20", "1")
+import numpy as np  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from safemav.common import quat  # noqa: E402
+from safemav.common.params import param, section  # noqa: E402
+
+from .core import BatteryState, MocapSample, Plant, PlantState  # noqa: E402
+from .px4 import (FORCE_MAGIC, MAIN_AUTO, MAIN_OFFBOARD, MODES, SUB_LAND, FlightStack,  # noqa: E402
+                  Px4Params, Setpoint)
+
+# ENU/FLU <-> NED/FRD: C_NE maps ENU vectors to NED, C_FLU_FRD flips y and z
+_C_NE = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+_FRD = np.array([1.0, -1.0, -1.0])
+_Q_NE = np.array([math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0])     # q of C_NE, [x, y, z, w]
+_Q_BF = np.array([1.0, 0.0, 0.0, 0.0])                           # FLU <- FRD (pi about x)
+
+
+def enu_to_ned(v) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    return np.array([v[1], v[0], -v[2]])
+
+
+ned_to_enu = enu_to_ned   # the map is its own inverse
+
+
+def q_enu_flu_to_ned_frd(q_WB: np.ndarray) -> np.ndarray:
+    """[x, y, z, w] q_NED_FRD of q_ENU_FLU."""
+    q = quat.multiply(quat.multiply(_Q_NE, q_WB), _Q_BF)
+    return q if q[3] >= 0 else -q
+
+
+def q_ned_frd_to_enu_flu(q_NF: np.ndarray) -> np.ndarray:
+    q = quat.multiply(quat.multiply(quat.conjugate(_Q_NE), q_NF), quat.conjugate(_Q_BF))
+    return q if q[3] >= 0 else -q
+
+
+@dataclass(frozen=True)
+class EmulatorParams:
+    tick_s: float = param(0.01, gt=0.001, hi=0.1, unit="s", doc="lockstep control tick")
+    plant_dt_s: float = param(0.001, gt=1e-4, hi=0.005, unit="s", doc="plant step (1 kHz)")
+    rate_loop_divisor: int = param(4, gt=0, hi=10, doc="attitude/rate loop every N plant steps (250 Hz)")
+    lockstep: bool = param(True)
+    realtime: bool = param(False, doc="follow the wall clock instead of lockstep")
+    lockstep_timeout_s: float = param(0.05, gt=0, hi=5, unit="s", doc="wall time to wait for a setpoint")
+    max_speed_factor: float = param(10.0, lo=0, hi=1000, doc="free-run speed limit x real time (0 = none)")
+    sysid: int = param(1, gt=0, hi=255)
+    compid: int = param(1, gt=0, hi=255)
+    imu_rate_hz: float = param(400.0, gt=0, hi=1000, unit="Hz")
+    attitude_rate_hz: float = param(50.0, gt=0, hi=400, unit="Hz")
+    position_rate_hz: float = param(30.0, gt=0, hi=400, unit="Hz")
+    battery_rate_hz: float = param(2.0, gt=0, hi=50, unit="Hz")
+    ext_state_rate_hz: float = param(5.0, gt=0, hi=50, unit="Hz")
+    heartbeat_rate_hz: float = param(1.0, gt=0, hi=10, unit="Hz")
+    max_peers: int = param(8, gt=0, hi=64)
+    px4: Px4Params = section(Px4Params)
+
+    def validate(self):
+        n = self.tick_s / self.plant_dt_s
+        if abs(n - round(n)) > 1e-6:
+            raise ValueError("tick_s must be a whole number of plant_dt_s")
+
+
+@dataclass
+class TickInfo:
+    t: float                          # sim time (s) after the tick
+    truth: PlantState
+    mocap: MocapSample | None         # a sample that became available during this tick, else None
+    battery: BatteryState
+    armed: bool
+    mode: str
+    motor_cmd: np.ndarray             # last normalised motor commands (6,)
+
+
+_SETPOINT_IDS = {mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET,
+                 mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED}
+
+_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_AHRS
+            | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
+
+
+class _Writer:
+    """File-like sink for pymavlink: every packet goes to every peer."""
+
+    def __init__(self, emu: "Px4Emulator"):
+        self.emu = emu
+
+    def write(self, buf: bytes) -> None:
+        self.emu._send_raw(buf)
+
+
+class Px4Emulator:
+    """PX4-on-PixRacer stand-in.  ``udp``: (host, port) to send to (where the GCS / MAVLink node
+    listens, PX4 SITL style 14540) or None; ``bind``: local (host, port) to receive on, or None
+    for no socket at all (batch runs).  Peers that send to us are answered too."""
+
+    def __init__(self, plant: Plant, params: EmulatorParams | None = None,
+                 udp: tuple[str, int] | None = ("127.0.0.1", 14540),
+                 bind: tuple[str, int] | None = ("127.0.0.1", 0),
+                 on_tick: Callable[[TickInfo], None] | None = None):
+        self.plant = plant
+        self.p = params or EmulatorParams()
+        self.fcu = FlightStack(plant.vehicle, self.p.px4)
+        self.on_tick = on_tick
+        self.stats = {"rx_msgs": 0, "rx_bytes": 0, "tx_msgs": 0, "garbage": 0, "rejected": 0,
+                      "setpoints": 0, "lockstep_timeouts": 0, "ticks": 0, "send_errors": 0}
+        self._sock: socket.socket | None = None
+        self._peers: list[tuple[str, int]] = []
+        if bind is not None:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind(bind)
+            s.setblocking(False)
+            self._sock = s
+        if udp is not None:
+            self._peers.append((udp[0], int(udp[1])))
+        self._tx = mavlink.MAVLink(_Writer(self), srcSystem=self.p.sysid, srcComponent=self.p.compid)
+        self._rx = mavlink.MAVLink(None, srcSystem=self.p.sysid, srcComponent=self.p.compid)
+        self._rx.robust_parsing = True
+        self._new_setpoint = False
+        self._cmd = np.zeros(6)
+        self._steps_per_tick = int(round(self.p.tick_s / self.p.plant_dt_s))
+        self._step_i = 0
+        t = plant.t
+        self._next = {"imu": t, "att": t, "pos": t, "bat": t, "ext": t, "hb": t}
+        self._rates = {"imu": self.p.imu_rate_hz, "att": self.p.attitude_rate_hz, "pos": self.p.position_rate_hz,
+                       "bat": self.p.battery_rate_hz, "ext": self.p.ext_state_rate_hz, "hb": self.p.heartbeat_rate_hz}
+        self._last_hb_wall = 0.0
+        self._mocap_seq = 0
+        self._params = {"MAV_TYPE": (13.0, mavlink.MAV_PARAM_TYPE_INT32),
+                        "SYS_AUTOSTART": (6001.0, mavlink.MAV_PARAM_TYPE_INT32),
+                        "COM_OF_LOSS_T": (self.p.px4.offboard_loss_s, mavlink.MAV_PARAM_TYPE_REAL32),
+                        "COM_OBL_ACT": (1.0, mavlink.MAV_PARAM_TYPE_INT32),
+                        "MPC_XY_P": (self.p.px4.pos_p[0], mavlink.MAV_PARAM_TYPE_REAL32),
+                        "MPC_Z_P": (self.p.px4.pos_p[2], mavlink.MAV_PARAM_TYPE_REAL32),
+                        "MIS_TAKEOFF_ALT": (self.p.px4.takeoff_alt_m, mavlink.MAV_PARAM_TYPE_REAL32)}
+        self._ops: queue.Queue = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._closed = False
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def port(self) -> int | None:
+        return self._sock.getsockname()[1] if self._sock else None
+
+    @property
+    def t(self) -> float:
+        return self.plant.t
+
+    def inject_fault(self, motor_index: int, efficiency: float, at_time: float | None = None) -> None:
+        """Thread-safe: applied at the start of the next tick."""
+        self._ops.put(lambda: self.plant.inject_fault(motor_index, efficiency, at_time))
+
+    def call(self, fn: Callable[[], None]) -> None:
+        """Run fn in the emulator thread before the next tick (thread-safe)."""
+        self._ops.put(fn)
+
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError("already started")
+        self._stop.clear()
+        self._thread = threading.Thread(target=self.run, name="px4-emulator", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+        self.close()
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            if self._sock is not None:
+                self._sock.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    def run(self, until_t: float | None = None) -> None:
+        """Loop until stop() (or sim time until_t): poll, gate, tick."""
+        wall0, sim0 = time.monotonic(), self.plant.t
+        gated_prev = None
+        while not self._stop.is_set() and (until_t is None or self.plant.t < until_t - 1e-9):
+            self.poll()
+            gated = self.p.lockstep and not self.p.realtime and self.fcu.armed \
+                and self.fcu.main_mode == MAIN_OFFBOARD
+            if gated != gated_prev:
+                wall0, sim0 = time.monotonic(), self.plant.t
+                gated_prev = gated
+            if gated:
+                if not self._new_setpoint:
+                    deadline = time.monotonic() + self.p.lockstep_timeout_s
+                    while not self._new_setpoint and not self._stop.is_set():
+                        rem = deadline - time.monotonic()
+                        if rem <= 0:
+                            self.stats["lockstep_timeouts"] += 1
+                            break
+                        self.poll(timeout=rem)
+                        self._heartbeat_wall()
+            else:
+                factor = 1.0 if self.p.realtime else self.p.max_speed_factor
+                if factor > 0:
+                    ahead = (self.plant.t - sim0) / factor - (time.monotonic() - wall0)
+                    if ahead > 0:
+                        self.poll(timeout=min(ahead, 0.1))
+                        self._heartbeat_wall()
+                        continue
+            self.tick()
+
+    # ------------------------------------------------------------------ the tick
+    def tick(self) -> TickInfo:
+        """Advance one control tick (10 ms): controllers, plant, telemetry, callback."""
+        while True:
+            try:
+                op = self._ops.get_nowait()
+            except queue.Empty:
+                break
+            try:
+                op()
+            except Exception as e:  # a bad request must not kill the loop
+                self.statustext(4, f"op failed: {e}"[:50])
+        self._new_setpoint = False
+        P, fcu, dt = self.plant, self.fcu, self.p.plant_dt_s
+        st = P.state
+        b = P.battery()
+        fcu.supervise(P.t, st, st.on_ground, st.crashed, b.remaining, b.voltage_v)
+        self._flush_events()
+        mocap_new = None
+        for _ in range(self._steps_per_tick):
+            if self._step_i % self.p.rate_loop_divisor == 0:
+                st = P.state
+                self._cmd = fcu.update(P.t, dt * self.p.rate_loop_divisor, st)
+            P.step(dt, self._cmd)
+            self._step_i += 1
+            t = P.t
+            if t + 1e-9 >= self._next["imu"]:
+                self._send_imu(t)
+                self._next["imu"] += 1.0 / self._rates["imu"]
+                if self._next["imu"] < t:
+                    self._next["imu"] = t + 1.0 / self._rates["imu"]
+            m = P.mocap()
+            if m is not None and m.seq != self._mocap_seq:
+                self._mocap_seq = m.seq
+                mocap_new = m
+        self._periodic(P.t)
+        self.stats["ticks"] += 1
+        info = TickInfo(P.t, P.state, mocap_new, P.battery(), fcu.armed, fcu.mode_name, self._cmd.copy())
+        if self.on_tick is not None:
+            self.on_tick(info)
+        return info
+
+    def _flush_events(self):
+        ev, self.fcu.events = self.fcu.events, []
+        for sev, text in ev:
+            self.statustext(sev, text)
+
+    def _periodic(self, t: float):
+        nx, rt = self._next, self._rates
+        if t + 1e-9 >= nx["hb"]:
+            self._send_heartbeat()
+            nx["hb"] = t + 1.0 / rt["hb"]
+        if t + 1e-9 >= nx["att"]:
+            self._send_attitude(t)
+            nx["att"] = max(nx["att"] + 1.0 / rt["att"], t)
+        if t + 1e-9 >= nx["pos"]:
+            self._send_position(t)
+            nx["pos"] = max(nx["pos"] + 1.0 / rt["pos"], t)
+        if t + 1e-9 >= nx["ext"]:
+            self._send_ext_state()
+            nx["ext"] = t + 1.0 / rt["ext"]
+        if t + 1e-9 >= nx["bat"]:
+            self._send_battery()
+            nx["bat"] = t + 1.0 / rt["bat"]
+
+    # ------------------------------------------------------------------ sending
+    def _send_raw(self, buf: bytes) -> None:
+        self.stats["tx_msgs"] += 1
+        if self._sock is None:
+            return
+        for peer in self._peers:
+            try:
+                self._sock.sendto(buf, peer)
+            except OSError:
+                self.stats["send_errors"] += 1
+
+    def _heartbeat_wall(self):
+        now = time.monotonic()
+        if now - self._last_hb_wall >= 1.0:
+            self._send_heartbeat()
+
+    def _send_heartbeat(self):
+        self._last_hb_wall = time.monotonic()
+        fcu = self.fcu
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if fcu.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        if fcu.main_mode in (MAIN_AUTO, MAIN_OFFBOARD):
+            base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        else:
+            base |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        custom = (fcu.main_mode << 16) | (fcu.sub_mode << 24)
+        if fcu.crashed or (fcu.failsafe and fcu.armed):
+            status = mavlink.MAV_STATE_CRITICAL
+        else:
+            status = mavlink.MAV_STATE_ACTIVE if fcu.armed else mavlink.MAV_STATE_STANDBY
+        self._tx.heartbeat_send(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, base, custom, status)
+
+    def _send_imu(self, t: float):
+        s = self.plant.imu()
+        acc = s.acc_B * _FRD
+        gyr = s.gyro_B * _FRD
+        st = self.plant._S  # cheap access to the attitude for the magnetometer
+        C_WB = quat.to_matrix(st[6:10])
+        mag_W = np.array([0.0, 0.21, -0.43])           # ENU earth field (gauss), ASSUMED mid-latitude
+        mag_B = (C_WB.T @ mag_W) * _FRD
+        h = float(st[2])
+        p_hpa = 1013.25 * (1.0 - 2.25577e-5 * h) ** 5.25588
+        self._tx.highres_imu_send(int(t * 1e6), *acc, *gyr, *mag_B, p_hpa, 0.0, h, 25.0, 0x1FFF, 0)
+
+    def _send_attitude(self, t: float):
+        st = self.plant.state
+        q = q_enu_flu_to_ned_frd(st.q_WB)
+        w = st.w_B * _FRD
+        ms = int(t * 1e3)
+        self._tx.attitude_quaternion_send(ms, q[3], q[0], q[1], q[2], *w, [0.0, 0.0, 0.0, 0.0])
+        roll, pitch, yaw = quat.to_euler(q)
+        self._tx.attitude_send(ms, roll, pitch, yaw, *w)
+
+    def _send_position(self, t: float):
+        st = self.plant.state
+        r = enu_to_ned(st.r_WB)
+        v = enu_to_ned(st.v_WB)
+        self._tx.local_position_ned_send(int(t * 1e3), *r, *v)
+
+    def _send_ext_state(self):
+        fcu = self.fcu
+        if self.plant.state.on_ground:
+            ls = mavlink.MAV_LANDED_STATE_ON_GROUND
+        elif (fcu.main_mode, fcu.sub_mode) == (MAIN_AUTO, SUB_LAND):
+            ls = mavlink.MAV_LANDED_STATE_LANDING
+        else:
+            ls = mavlink.MAV_LANDED_STATE_IN_AIR
+        self._tx.extended_sys_state_send(mavlink.MAV_VTOL_STATE_MC, ls)
+
+    def _send_battery(self):
+        b = self.plant.battery()
+        cells = [65535] * 10
+        for i in range(min(b.cells, 10)):
+            cells[i] = int(round(b.voltage_v / b.cells * 1000))
+        cur = int(np.clip(round(b.current_a * 100), -32768, 32767))
+        rem = int(np.clip(round(b.remaining * 100), 0, 100))
+        energy_hj = int(b.consumed_mah * 3.6 * b.ocv_v / 100)
+        self._tx.battery_status_send(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500,
+                                     cells, cur, int(b.consumed_mah), energy_hj, rem)
+        health = _SENSORS
+        if b.remaining < self.p.px4.battery_min_remaining:
+            health &= ~mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+        mv = int(np.clip(round(b.voltage_v * 1000), 0, 65535))
+        self._tx.sys_status_send(_SENSORS, _SENSORS, health, 300, mv, cur, rem, 0,
+                                 min(self.stats["garbage"], 65535), 0, 0, 0, 0)
+
+    def statustext(self, severity: int, text: str):
+        self._tx.statustext_send(severity, text.encode()[:50])
+
+    def _ack(self, command: int, result: int, sysid=0, compid=0):
+        self._tx.command_ack_send(command, result, 0, 0, sysid, compid)
+
+    # ------------------------------------------------------------------ receiving
+    def poll(self, timeout: float = 0.0) -> int:
+        """Read and handle every waiting datagram (wait up to timeout for the first)."""
+        if self._sock is None:
+            if timeout > 0:
+                time.sleep(timeout)
+            return 0
+        n = 0
+        if timeout > 0:
+            try:
+                r, _, _ = select.select([self._sock], [], [], timeout)
+            except (OSError, ValueError):
+                return 0
+            if not r:
+                return 0
+        while True:
+            try:
+                data, addr = self._sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:          # e.g. ICMP port unreachable from a peer that went away
+                self.stats["send_errors"] += 1
+                continue
+            n += 1
+            self.stats["rx_bytes"] += len(data)
+            self.handle_datagram(data, addr)
+        return n
+
+    def handle_datagram(self, data: bytes, addr=None) -> None:
+        try:
+            msgs = self._rx.parse_buffer(data) or []
+        except Exception:
+            self.stats["garbage"] += 1
+            self._rx = mavlink.MAVLink(None, srcSystem=self.p.sysid, srcComponent=self.p.compid)
+            self._rx.robust_parsing = True
+            return
+        good = 0
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self.stats["garbage"] += 1
+                continue
+            good += 1
+            self.stats["rx_msgs"] += 1
+            try:
+                self.handle_message(m)
+            except Exception:
+                self.stats["rejected"] += 1
+        if good and addr is not None and addr not in self._peers and len(self._peers) < self.p.max_peers:
+            self._peers.append(addr)
+        if not msgs and data:
+            self.stats["garbage"] += 1
+
+    def _for_us(self, m) -> bool:
+        ts = getattr(m, "target_system", 0)
+        return ts in (0, self.p.sysid)
+
+    def handle_message(self, m) -> None:
+        mid = m.get_msgId()
+        if not self._for_us(m):
+            return
+        t = self.plant.t
+        if mid in _SETPOINT_IDS:
+            sp = self._decode_setpoint(m, t)
+            if sp is None:
+                self.stats["rejected"] += 1
+                return
+            self.stats["setpoints"] += 1
+            self.fcu.on_setpoint(sp)
+            self._new_setpoint = True
+            return
+        if mid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
+            self._command(m.command, [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7],
+                          m.get_srcSystem(), m.get_srcComponent())
+        elif mid == mavlink.MAVLINK_MSG_ID_SET_MODE:
+            main, sub = (m.custom_mode >> 16) & 0xFF, (m.custom_mode >> 24) & 0xFF
+            ok, why = self.fcu.request_mode(t, main, sub, self.plant.state)
+            self._ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED)
+            self._send_heartbeat()
+        elif mid == mavlink.MAVLINK_MSG_ID_MANUAL_CONTROL:
+            self.fcu.on_manual(t, m.x, m.y, m.z, m.r)
+        elif mid == mavlink.MAVLINK_MSG_ID_TIMESYNC:
+            if m.tc1 == 0:
+                self._tx.timesync_send(int(t * 1e9), m.ts1)
+        elif mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
+            for i, name in enumerate(self._params):
+                self._send_param(name, i)
+        elif mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
+            names = list(self._params)
+            name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="ignore")
+            name = name.rstrip("\x00")
+            if m.param_index >= 0 and m.param_index < len(names):
+                name = names[m.param_index]
+            if name in self._params:
+                self._send_param(name, names.index(name))
+        elif mid == mavlink.MAVLINK_MSG_ID_PARAM_SET:
+            name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="ignore")
+            name = name.rstrip("\x00")
+            if name in self._params and math.isfinite(m.param_value):
+                self._params[name] = (float(m.param_value), self._params[name][1])
+                self._send_param(name, list(self._params).index(name))
+        elif mid == mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
+            self._tx.mission_count_send(m.get_srcSystem(), m.get_srcComponent(), 0)
+
+    def _send_param(self, name: str, index: int):
+        v, typ = self._params[name]
+        self._tx.param_value_send(name.encode(), v, typ, len(self._params), index)
+
+    def _command(self, cmd: int, prm: list, src_sys: int, src_comp: int):
+        fcu, t, st = self.fcu, self.plant.t, self.plant.state
+        ACC, DEN, UNS = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_UNSUPPORTED
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            ok, why = fcu.request_arm(t, prm[0] > 0.5, force=int(prm[1]) == FORCE_MAGIC)
+            if not ok:
+                self.statustext(mavlink.MAV_SEVERITY_CRITICAL, why)
+            self._ack(cmd, ACC if ok else DEN, src_sys, src_comp)
+            self._flush_events()
+            self._send_heartbeat()
+        elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
+            if int(prm[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                ok, why = fcu.request_mode(t, int(prm[1]), int(prm[2]), st)
+            else:
+                ok, why = False, "only custom modes"
+            self._ack(cmd, ACC if ok else DEN, src_sys, src_comp)
+            self._flush_events()
+            self._send_heartbeat()
+        elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
+            ok, why = fcu.takeoff(t, st, prm[6] if math.isfinite(prm[6]) and prm[6] != 0 else None)
+            if not ok:
+                self.statustext(mavlink.MAV_SEVERITY_CRITICAL, why)
+            self._ack(cmd, ACC if ok else DEN, src_sys, src_comp)
+            self._flush_events()
+        elif cmd in (mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+            ok, _ = fcu.request_mode(t, *MODES["LAND"], st)
+            self._ack(cmd, ACC if ok else DEN, src_sys, src_comp)
+            self._flush_events()
+        elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            key = {mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: "imu", mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: "att",
+                   mavlink.MAVLINK_MSG_ID_ATTITUDE: "att", mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "pos",
+                   mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: "bat", mavlink.MAVLINK_MSG_ID_SYS_STATUS: "bat",
+                   mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "ext"}.get(int(prm[0]))
+            if key is None or prm[1] == 0:
+                self._ack(cmd, ACC if key else UNS, src_sys, src_comp)
+                return
+            if prm[1] < 0:
+                self._rates[key] = 1e-6
+            else:
+                self._rates[key] = float(np.clip(1e6 / prm[1], 0.1, 1000.0))
+            self._next[key] = t
+            self._ack(cmd, ACC, src_sys, src_comp)
+        elif cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            want = int(prm[0]) if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE else mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            senders = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._send_version,
+                       mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._send_heartbeat,
+                       mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: self._send_battery,
+                       mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._send_ext_state}
+            if want in senders:
+                self._ack(cmd, ACC, src_sys, src_comp)
+                senders[want]()
+            else:
+                self._ack(cmd, UNS, src_sys, src_comp)
+        else:
+            self._ack(cmd, UNS, src_sys, src_comp)
+
+    def _send_version(self):
+        caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
+        v = (1 << 24) | (13 << 16) | (3 << 8) | 255   # "1.13.3 release": the last PX4 with actuator targets
+        self._tx.autopilot_version_send(caps, v, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0011, 1)
+
+    def _decode_setpoint(self, m, t: float) -> Setpoint | None:
+        mid = m.get_msgId()
+        if mid == mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
+            mask = m.type_mask
+            q_WB = None
+            if not mask & 128:
+                qw, qx, qy, qz = m.q
+                q = np.array([qx, qy, qz, qw], dtype=float)
+                n = float(np.linalg.norm(q))
+                if not np.all(np.isfinite(q)) or abs(n - 1.0) > 0.1:
+                    return None
+                q_WB = q_ned_frd_to_enu_flu(q / n)
+            rates = None
+            if (mask & 7) != 7:
+                r = np.array([m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate], dtype=float)
+                r = np.where([mask & 1, mask & 2, mask & 4], 0.0, r)
+                if not np.all(np.isfinite(r)):
+                    return None
+                rates = r * _FRD
+            thrust = self.fcu.setpoint.thrust if (mask & 64 and self.fcu.setpoint) else m.thrust
+            if not math.isfinite(thrust):
+                return None
+            if q_WB is None and rates is None:
+                return None
+            return Setpoint("attitude", t, q_WB=q_WB, rates_B=rates, thrust=float(np.clip(thrust, 0.0, 1.0)))
+        if mid == mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
+            if m.group_mlx != 0:
+                return None
+            c = np.array(m.controls[:6], dtype=float)
+            if not np.all(np.isfinite(c)):
+                return None
+            return Setpoint("actuator", t, motors=np.clip(c, -1.0, 1.0))
+        if mid == mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
+            if m.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
+                return None
+            mask = m.type_mask
+            nan = float("nan")
+
+            def vec(vals, bit0):
+                v = [nan if mask & (bit0 << k) else float(vals[k]) for k in range(3)]
+                return ned_to_enu(v)
+            r = vec((m.x, m.y, m.z), 1)
+            v = vec((m.vx, m.vy, m.vz), 8)
+            a = vec((m.afx, m.afy, m.afz), 64)
+            yaw = None if mask & 1024 or not math.isfinite(m.yaw) else math.pi / 2 - m.yaw
+            if np.all(np.isnan(r)) and np.all(np.isnan(v)) and np.all(np.isnan(a)):
+                return None
+            return Setpoint("position", t, r_W=r, v_W=v, a_W=a, yaw=yaw)
+        return None
+
+
+# ====================================================================== batch runs / CLI
+
+def load_vehicle(path: str | None):
+    """(Vehicle, PlantParams) from a vehicle file, or defaults (hex_bidir)."""
+    from safemav.common import params as prm
+    from .schema import SimConfig
+    if path is None:
+        from pathlib import Path
+        default = Path(__file__).resolve().parents[3] / "params" / "vehicles" / "hex_bidir.yaml"
+        if not default.exists():
+            cfg = SimConfig()
+            return cfg.vehicle, cfg.plant
+        path = str(default)
+    cfg = prm.load(SimConfig, [path], "sim")
+    return cfg.vehicle, cfg.plant
+
+
+def run_hover(duration_s: float = 20.0, seed: int = 0, altitude_m: float = 1.5,
+              gust_sigma_mps: float = 0.5, vehicle_file: str | None = None) -> dict:
+    """Take off with the emulator's own controller, hold a point for duration_s in gusty air.
+
+    The flight stack sees ground truth (like PX4 with a good EKF); mocap/IMU noise does not
+    enter.  Returns metrics: hover RMSE (3-D, over the hold), max error, real-time factor."""
+    vehicle, pp = load_vehicle(vehicle_file)
+    pp = dataclasses.replace(pp, seed=int(seed), wind=dataclasses.replace(
+        pp.wind, gust_sigma_mps=(gust_sigma_mps, gust_sigma_mps, gust_sigma_mps / 3)))
+    plant = Plant(vehicle, pp, seed=seed)
+    emu = Px4Emulator(plant, EmulatorParams(), udp=None, bind=None)
+    wall0 = time.perf_counter()
+    emu.fcu.takeoff(plant.t, plant.state, altitude_m)
+    target = np.array([plant.state.r_WB[0], plant.state.r_WB[1], altitude_m])
+    t_settle = None
+    err = []
+    while True:
+        info = emu.tick()
+        if t_settle is None:
+            if emu.fcu.mode_name == "LOITER":
+                t_settle = info.t + 3.0
+            elif info.t > 30:
+                break
+            continue
+        if info.t >= t_settle:
+            err.append(info.truth.r_WB - target)
+            if info.t >= t_settle + duration_s:
+                break
+    wall = time.perf_counter() - wall0
+    e = np.array(err) if err else np.full((1, 3), np.nan)
+    norms = np.linalg.norm(e, axis=1)
+    return {"name": "sim_hover", "duration_s": float(duration_s), "seed": int(seed),
+            "gust_sigma_mps": gust_sigma_mps, "hover_rmse_m": float(np.sqrt(np.mean(norms ** 2))),
+            "hover_rmse_xy_m": float(np.sqrt(np.mean(np.sum(e[:, :2] ** 2, axis=1)))),
+            "hover_rmse_z_m": float(np.sqrt(np.mean(e[:, 2] ** 2))), "max_err_m": float(np.max(norms)),
+            "sim_time_s": float(plant.t), "wall_s": wall, "real_time_factor": float(plant.t / wall),
+            "crashed": bool(plant.state.crashed), "battery_v": plant.battery().voltage_v}
+
+
+def _addr(s: str) -> tuple[str, int]:
+    host, _, port = s.rpartition(":")
+    return (host or "127.0.0.1", int(port))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="safemav-px4-emulator", description=__doc__.split("\n")[0])
+    ap.add_argument("--udp", default="127.0.0.1:14540", help="where to send MAVLink (GCS / MAVLink node)")
+    ap.add_argument("--bind", default="127.0.0.1:14580", help="local address to receive on")
+    ap.add_argument("--vehicle", default=None, help="vehicle parameter file (params/vehicles/*.yaml)")
+    ap.add_argument("--realtime", action="store_true", help="follow the wall clock")
+    ap.add_argument("--no-lockstep", action="store_true", help="free-run even in OFFBOARD")
+    ap.add_argument("--speed-factor", type=float, default=10.0, help="free-run limit x real time (0 = none)")
+    ap.add_argument("--duration", type=float, default=None, help="stop after this sim time (s)")
+    ap.add_argument("--seed", type=int, default=None)
+    a = ap.parse_args(argv)
+    vehicle, pp = load_vehicle(a.vehicle)
+    plant = Plant(vehicle, pp, seed=a.seed)
+    ep = EmulatorParams(realtime=a.realtime, lockstep=not a.no_lockstep, max_speed_factor=a.speed_factor)
+    emu = Px4Emulator(plant, ep, udp=_addr(a.udp), bind=_addr(a.bind))
+    print(f"px4 emulator: {vehicle.name}, sending to {a.udp}, listening on {a.bind}", file=sys.stderr)
+    try:
+        emu.run(until_t=a.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.close()
+    print(json.dumps({"t": plant.t, **emu.stats}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
