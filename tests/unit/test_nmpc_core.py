@@ -42,7 +42,9 @@ def param_vector(p: NmpcParams, dt=0.01):
 
 @pytest.fixture(scope="module")
 def params():
-    return default_params()
+    # generous deadline: on a loaded test machine a 10 ms overrun would be a (correct) fallback,
+    # which would make the closed-loop assertions depend on timing
+    return with_(default_params(), deadline_ms=1000.0)
 
 
 @pytest.fixture(scope="module")
@@ -167,7 +169,7 @@ def test_mass_mismatch_and_disturbance_still_converge(nmpc):
 
 
 def test_attitude_preset_tracks_a_tilted_attitude():
-    p = preset("attitude", horizon_steps=60)
+    p = preset("attitude", horizon_steps=60, deadline_ms=1000.0)
     n = Nmpc(p)
     q_ref = quat.from_euler(0.3, 0.0, 0.0)
     ref = NmpcReference.hover([0, 0, 0], 0.0, p)
@@ -275,3 +277,25 @@ def test_concurrent_builds_are_safe(tmp_path):
     files = list((tmp_path / "codegen").glob("*.so"))
     assert len(files) == 1 and files[0].name in names
     assert not [d for d in (tmp_path / "codegen").iterdir() if d.is_dir()]   # temp dirs cleaned
+
+
+def test_geometric_grid_with_fewer_nodes_flies_the_same_step():
+    """Variant: 40 shooting nodes over the same 2 s horizon, first step 10 ms."""
+    p = with_(default_params(), time_grid="geometric", horizon_steps=40, solver__n_cond=0,
+              deadline_ms=1000.0)
+    n = Nmpc(p)
+    tr = CL.run(n, CL.Scenario(duration_s=3.0))
+    assert tr.settled and tr.settle_time_s < 2.5
+    assert not tr.fallback.any()
+    assert np.all(tr.u >= n.u_min - 1e-9) and np.all(tr.u <= n.u_max + 1e-9)
+
+
+def test_shift_moves_the_trajectory_by_one_tick_on_both_grids(params):
+    for p in (params, with_(params, time_grid="geometric", horizon_steps=40, solver__n_cond=0)):
+        n = Nmpc(p)
+        n.X[:, 0] = n.times             # x position = time along the grid
+        n.U[:, 3] = n.times[:-1]
+        n.shift()
+        expect = np.minimum(n.times + p.dt_s, n.times[-1])
+        assert np.allclose(n.X[:-1, 0], expect[:-1])
+        assert np.allclose(n.U[:-1, 3], np.minimum(n.times[:-2] + p.dt_s, n.times[-2]))

@@ -65,6 +65,9 @@ def _qmul_rows(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 def limit_lead(q0: np.ndarray, q_ref: np.ndarray, max_lead_rad: float) -> np.ndarray:
     """Rows of q_ref moved towards q0 so that no row is more than max_lead_rad from q0."""
+    # fast path: cos(angle/2) = |q0 · q_k|
+    if np.min(np.abs(q_ref @ q0)) >= math.cos(0.5 * max_lead_rad):
+        return q_ref
     q0c = np.array([-q0[0], -q0[1], -q0[2], q0[3]])
     d = _qmul_rows(np.broadcast_to(q0c, q_ref.shape), q_ref)
     d = np.where(d[:, 3:4] < 0, -d, d)
@@ -168,6 +171,15 @@ class NmpcSolution:
     times: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N+1,) grid times from now
 
 
+def _interp_plan(t: np.ndarray, t_new: np.ndarray):
+    """Indices/weights so that a[i0]*(1-w) + a[i1]*w linearly interpolates rows at t_new (held at ends)."""
+    tn = np.clip(t_new, t[0], t[-1])
+    i1 = np.clip(np.searchsorted(t, tn, side="right"), 1, len(t) - 1)
+    i0 = i1 - 1
+    w = np.clip((tn - t[i0]) / (t[i1] - t[i0]), 0.0, 1.0)
+    return i0, i1, w[:, None]
+
+
 class Nmpc:
     """Quaternion NMPC.  ``solve`` never raises on bad numbers; the constructor validates."""
 
@@ -198,12 +210,17 @@ class Nmpc:
         Pm = np.zeros((N + 1, NP))
         Pm[:N, I_WR], Pm[:N, I_WQ], Pm[:N, I_WV], Pm[:N, I_WW], Pm[:N, I_WU] = \
             w.q_r, w.q_q, w.q_v, w.q_w, w.r_u
+        # the gains are per 10 ms-step of eq 4.5b; on a non-uniform grid a stage stands for h_k of the
+        # cost integral, so scale its weights by h_k / dt_s (uniform grid: unchanged)
+        Pm[:N, 17:33] *= (self.h / params.dt_s)[:, None]
         Pm[N, I_WR], Pm[N, I_WQ], Pm[N, I_WV], Pm[N, I_WW] = w.qN_r, w.qN_q, w.qN_v, w.qN_w
         Pm[:N, I_DT] = self.h
         Pm[:, I_MASS] = params.vehicle.mass_kg
         Pm[:, I_J] = params.vehicle.inertia_kgm2
         self.P = Pm
         self.u_hover = np.array([0.0, 0.0, 0.0, params.vehicle.hover_thrust_n])
+        self._shift_x = _interp_plan(self.times, self.times + params.dt_s)
+        self._shift_u = _interp_plan(self.times[:-1], self.times[:-1] + params.dt_s)
         self.X = np.zeros((N + 1, NX))
         self.U = np.zeros((N, NU))
         self._Xw = np.zeros_like(self.X)
@@ -229,13 +246,11 @@ class Nmpc:
             self.U[:-1] = self.U[1:]
             # extend: hold the last input, propagate nothing (last state duplicated)
             return
-        t_new = self.times + self.p.dt_s
-        Xn = np.stack([np.interp(t_new, self.times, self.X[:, j]) for j in range(NX)], axis=1)
+        (ix0, ix1, ax), (iu0, iu1, au) = self._shift_x, self._shift_u
+        Xn = self.X[ix0] * (1.0 - ax) + self.X[ix1] * ax
         Xn[:, 3:7] /= np.linalg.norm(Xn[:, 3:7], axis=1, keepdims=True)
-        tu = self.times[:-1]
-        Un = np.stack([np.interp(tu + self.p.dt_s, tu, self.U[:, j]) for j in range(NU)], axis=1)
+        self.U[:] = self.U[iu0] * (1.0 - au) + self.U[iu1] * au
         self.X[:] = Xn
-        self.U[:] = Un
 
     def _fallback(self, reason: str, t_start: float) -> NmpcSolution:
         self.consecutive_fallbacks += 1

@@ -163,6 +163,8 @@ class MultipleShootingRTI:
             raise RuntimeError("rti_create failed")
         self._info = np.zeros(INFO_LEN)
         self._x0 = np.zeros(nx)
+        self._x0_ptr, self._info_ptr = _ptr(self._x0), _ptr(self._info)
+        self._bound_key = None
 
     def __del__(self):
         h, lib = getattr(self, "_h", None), getattr(self, "_lib", None)
@@ -178,9 +180,17 @@ class MultipleShootingRTI:
         Returns a dict: ok, status (str), qp_iterations, cost (at the linearisation point),
         t_lin_ms, t_qp_ms, res (4 HPIPM residual norms), max_step.
         """
+        for a, shp in ((X, (self.N + 1, self.nx)), (U, (self.N, self.nu)), (P, (self.N + 1, self.np)),
+                       (lbu, (self.N, self.nu)), (ubu, (self.N, self.nu))):
+            if a.shape != shp or a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise ValueError(f"RTI arrays must be C-contiguous float64 of shape {shp}")
         self._x0[:] = x0
-        rc = self._lib.rti_step(self._h, _ptr(self._x0), _ptr(X), _ptr(U), _ptr(P), _ptr(lbu),
-                                _ptr(ubu), _ptr(self._info))
+        key = (id(X), id(U), id(P), id(lbu), id(ubu))
+        if key != self._bound_key:     # cache the ctypes pointers of the caller's persistent buffers
+            self._bound = (X, U, P, lbu, ubu)
+            self._bound_ptrs = [_ptr(a) for a in self._bound]
+            self._bound_key = key
+        rc = self._lib.rti_step(self._h, self._x0_ptr, *self._bound_ptrs, self._info_ptr)
         i = self._info
         if rc < 0:
             return {"ok": False, "status": f"casadi_eval_error_{rc}", "qp_iterations": 0,
