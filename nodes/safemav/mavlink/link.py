@@ -5,8 +5,8 @@ No rclpy.  The receive thread calls ``on_message(msg, t_rx_mono)`` for every dec
 error; the callbacks must be quick and thread-safe (the node only enqueues).
 
 For ``udpin`` the peer address is learned only from well-formed frames of the target system, so
-garbage or foreign datagrams arriving on the port cannot redirect our outgoing stream (pymavlink's
-own ``mavudp`` follows the sender of the last datagram of any kind).
+garbage or foreign datagrams arriving on the port cannot redirect or copy our outgoing stream
+(pymavlink's own server-mode ``mavudp`` sends to every address it ever heard from).
 """
 from __future__ import annotations
 
@@ -24,14 +24,18 @@ from .core import parse_url  # noqa: E402
 mavlink = mavutil.mavlink
 
 
-class _TrustedUdpIn(mavutil.mavudp):
-    """udpin whose replies go to one *trusted* peer (set by the link), not to every sender seen.
+class _Udp(mavutil.mavudp):
+    """mavudp with two fixes for a flight link.
 
-    pymavlink 2.4.50's server-mode mavudp sends to every address that ever sent a datagram.
+    * Server mode (udpin) replies only to one *trusted* peer, set by the link from well-formed frames
+      of the target system; pymavlink 2.4.50 sends to every address that ever sent a datagram.
+    * A frame never spans two datagrams, so a partial frame left in the parser when a new datagram
+      arrives is garbage: it is dropped (counted) instead of swallowing the next good frame.
     """
 
     trusted_address = None
     last_sender = None
+    partial_drops = 0
 
     def recv(self, n=None):
         try:
@@ -41,9 +45,19 @@ class _TrustedUdpIn(mavutil.mavudp):
                 return ""
             raise
         self.last_sender = addr
+        mav = self.mav
+        if 0 < mav.buf_len() < mav.expected_length:
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+            self.partial_drops += 1
+        if not self.udp_server and self.broadcast:
+            self.last_address = addr
         return data
 
     def write(self, buf):
+        if not self.udp_server:
+            return super().write(buf)
         addr = self.trusted_address
         if addr is None:
             return
@@ -56,9 +70,9 @@ class _TrustedUdpIn(mavutil.mavudp):
 def open_connection(url: str, source_system: int, source_component: int):
     """Our URL → an open pymavlink connection (MAVLink 2)."""
     scheme, device, baud = parse_url(url)
-    if scheme == "udpin":
-        conn = _TrustedUdpIn(device[len("udpin:"):], input=True, source_system=source_system,
-                             source_component=source_component, use_native=False)
+    if scheme in ("udpin", "udpout"):
+        conn = _Udp(device.split(":", 1)[1], input=(scheme == "udpin"), source_system=source_system,
+                    source_component=source_component, use_native=False)
     elif scheme == "serial":
         conn = mavutil.mavlink_connection(device, baud=baud, source_system=source_system,
                                           source_component=source_component, autoreconnect=False)
@@ -92,6 +106,7 @@ class MavLink:
         self.t_heartbeat_sent = 0.0
         self.last_open_error = ""
         self.reconnect_requested = False
+        self._partial_drops_seen = 0
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -112,6 +127,7 @@ class MavLink:
             self.t_open = time.monotonic()
             try:
                 self.conn = open_connection(self.url, self.source_system, self.source_component)
+                self._partial_drops_seen = 0
                 self.last_open_error = ""
                 return True
             except Exception as e:   # serial device absent, port in use, ...
@@ -177,6 +193,11 @@ class MavLink:
                 self.stop_event.wait(0.05)
                 self.request_reconnect()
                 continue
+            drops = getattr(conn, "partial_drops", 0)
+            if drops != self._partial_drops_seen:
+                self.rx_errors += drops - self._partial_drops_seen
+                self._partial_drops_seen = drops
+                self.on_error("truncated_frame", "partial frame at the end of a datagram")
             if msg is None:
                 continue
             self._handle(conn, msg)
@@ -206,7 +227,7 @@ class MavLink:
         except Exception:
             from_target = False
         if from_target:
-            if isinstance(conn, _TrustedUdpIn):
+            if isinstance(conn, _Udp) and conn.udp_server:
                 sender = conn.last_sender
                 # sticky: switch peers only when the trusted one has been silent for a link timeout
                 if conn.trusted_address is None or sender == conn.trusted_address or \
