@@ -66,7 +66,7 @@ class Envelope:
                                      doc="soft |theta|,|phi| (far from the 90 deg gimbal lock)")
     vel_xy_soft_max: float = param(2.0, gt=0, hi=30, unit="m/s", assumed=True)
     vel_z_soft_max: float = param(1.0, gt=0, hi=10, unit="m/s", assumed=True)
-    slack_linear: float = param(2.0e3, gt=0, assumed=True, doc="lambda of eq 3.17 (exact penalty)")
+    slack_linear: float = param(2.0e4, gt=0, assumed=True, doc="lambda of eq 3.17 (exact penalty)")
     slack_quadratic: float = param(1.0, gt=0, assumed=True,
                                    doc="rho: small quadratic slack weight keeping the QP strictly convex")
     slack_mode: str = param("stage", choices=("stage", "horizon"),
@@ -77,8 +77,8 @@ class Envelope:
 class Integral:
     """Bounded integral action of eq 3.27 (AABM)."""
     enabled: bool = param(True)
-    k_att: float = param(0.02, lo=0, hi=10, unit="rad/(m s)", assumed=True, doc="Q_I for theta_I, phi_I")
-    k_thrust: float = param(0.6, lo=0, hi=100, unit="1/s^3", assumed=True, doc="Q_I for T_I (vert. acc.)")
+    k_att: float = param(0.3, lo=0, hi=10, unit="rad/(m s)", assumed=True, doc="Q_I for theta_I, phi_I")
+    k_thrust: float = param(3.0, lo=0, hi=100, unit="1/s^3", assumed=True, doc="Q_I for T_I (vert. acc.)")
     att_max_deg: float = param(1.5, gt=0, hi=10, unit="deg", doc="thesis 3.7.1")
     mass_max_kg: float = param(1.0, gt=0, hi=10, unit="kg", doc="thesis 3.7.1: bound of T_I in kg-equivalent")
     active_err_max_m: float = param(0.5, gt=0, unit="m", assumed=True,

@@ -1,0 +1,352 @@
+"""Grey-box identification of the linear MPC model (thesis 3.4.2): c_x, c_y, c_z of eq 3.3 and
+the attitude coefficients of eq 3.4 (second order) and eq 3.26 (first order, AABM).
+
+Method: equation-error least squares for an initial guess, then output-error (simulation
+error) refinement with ``scipy.optimize.least_squares`` on exact zero-order-hold simulations.
+Velocities are simulated over short windows restarted at the measured velocity (multiple
+shooting), so slow drift in the drag fit does not accumulate.  The record is split in time:
+the first ``train_frac`` fits, the rest validates (NRMSE fit % and VAF % on held-out data).
+
+Signals (arrays of equal length n, uniformly sampled):
+  t [s]; theta_cmd, phi_cmd, theta, phi [rad] (ZYX pitch/roll);
+  v_N (n, 3) velocity in frame N  -- or v_W (n, 3) plus yaw (n,) [rad];
+  az_cmd [m/s^2] commanded vertical acceleration T^r of eq 3.5 (optional, for c_z).
+
+CLI: ``python -m safemav.mpc.identify flight.npz [-o mpc_model.yaml] [--node mpc]``
+(.npz with those keys, or a .csv with a header naming the columns: t, theta_cmd, phi_cmd,
+theta, phi, vx, vy, vz, az_cmd).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.linalg import expm
+from scipy.optimize import least_squares
+from numba import njit
+
+from safemav.common.vehicle import G
+
+
+# ---------------------------------------------------------------------- quality metrics
+def nrmse_fit(y, yhat) -> float:
+    """100 (1 - ||y - yhat|| / ||y - mean y||) (MATLAB 'compare' fit %)."""
+    y, yhat = np.asarray(y, float), np.asarray(yhat, float)
+    den = np.linalg.norm(y - y.mean())
+    return float(100.0 * (1.0 - np.linalg.norm(y - yhat) / den)) if den > 0 else float("nan")
+
+
+def vaf(y, yhat) -> float:
+    y, yhat = np.asarray(y, float), np.asarray(yhat, float)
+    v = np.var(y)
+    return float(100.0 * (1.0 - np.var(y - yhat) / v)) if v > 0 else float("nan")
+
+
+# ---------------------------------------------------------------------- simulators (ZOH)
+def _zoh(A, B, dt):
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A
+    M[:n, n:] = B
+    E = expm(M * dt)
+    return E[:n, :n], E[:n, n:]
+
+
+def simulate_attitude(coeffs, cmd, dt, x0, order=2):
+    """Angle response of eq 3.4 (order 2: coeffs = b_aa, b_ad, b_r) or 3.26 (order 1: b_a, b_r)."""
+    cmd = np.asarray(cmd, float)
+    if order == 2:
+        b0, b1, br = coeffs
+        A = np.array([[0.0, 1.0], [-b0, -b1]])
+        B = np.array([[0.0], [br]])
+    else:
+        b0, br = coeffs
+        A = np.array([[-b0]])
+        B = np.array([[br]])
+    Ad, Bd = _zoh(A, B, dt)
+    return _sim_lti(Ad, Bd[:, 0].copy(), cmd, np.array(x0, float).reshape(-1))
+
+
+@njit(cache=True)
+def _sim_lti(Ad, bd, u, x0):
+    n = x0.shape[0]
+    x = x0.copy()
+    xn = np.empty(n)
+    y = np.empty(u.shape[0])
+    for k in range(u.shape[0]):
+        y[k] = x[0]
+        for i in range(n):
+            acc = bd[i] * u[k]
+            for j in range(n):
+                acc += Ad[i, j] * x[j]
+            xn[i] = acc
+        x[:] = xn
+    return y
+
+
+@njit(cache=True)
+def _sim_first(ad, bd, drive, v0, bias):
+    v = np.empty(drive.shape[0])
+    x = v0
+    for k in range(drive.shape[0]):
+        v[k] = x
+        x = ad * x + bd * (drive[k] + bias)
+    return v
+
+
+def simulate_velocity(c, drive, dt, v0, bias=0.0):
+    """v' = -c v + drive + bias (eq 3.3 per axis), ZOH on the drive."""
+    drive = np.asarray(drive, float)
+    if c > 1e-9:
+        ad = math.exp(-c * dt)
+        bd = (1 - ad) / c
+    else:
+        ad, bd = 1.0, dt
+    return _sim_first(ad, bd, np.ascontiguousarray(drive), float(v0), float(bias))
+
+
+def _windows(n, w):
+    return [(s, min(s + w, n)) for s in range(0, n - 1, w)]
+
+
+def simulate_velocity_windows(c, drive, v_meas, dt, window, bias=0.0):
+    out = np.empty(len(drive))
+    for a, b in _windows(len(drive), window):
+        out[a:b] = simulate_velocity(c, drive[a:b], dt, v_meas[a], bias)
+    return out
+
+
+# ---------------------------------------------------------------------- fits
+@dataclass
+class Fit:
+    name: str
+    coeffs: dict
+    fit_train: float
+    fit_val: float
+    vaf_val: float
+    extra: dict = field(default_factory=dict)
+
+
+def fit_attitude(cmd, meas, dt, order=2, train_frac=0.7, name="theta") -> Fit:
+    cmd, meas = np.asarray(cmd, float), np.asarray(meas, float)
+    n = len(cmd)
+    ntr = int(n * train_frac)
+    d1 = np.gradient(meas, dt)
+    # equation-error initial guess
+    if order == 2:
+        d2 = np.gradient(d1, dt)
+        Phi = np.stack([-meas, -d1, cmd], axis=1)[:ntr]
+        theta0, *_ = np.linalg.lstsq(Phi, d2[:ntr], rcond=None)
+    else:
+        Phi = np.stack([-meas, cmd], axis=1)[:ntr]
+        theta0, *_ = np.linalg.lstsq(Phi, d1[:ntr], rcond=None)
+    theta0 = np.maximum(theta0, 1e-2)
+
+    def x0_of(a):
+        return [meas[a], d1[a]] if order == 2 else [meas[a]]
+
+    def res(th, a, b):
+        return simulate_attitude(th, cmd[a:b], dt, x0_of(a), order) - meas[a:b]
+
+    sol = least_squares(lambda th: res(th, 0, ntr), theta0, bounds=(1e-3, 1e5), x_scale="jac")
+    th = sol.x
+    y_tr = simulate_attitude(th, cmd[:ntr], dt, x0_of(0), order)
+    y_va = simulate_attitude(th, cmd[ntr:], dt, x0_of(ntr), order)
+    keys = ("b_aa", "b_ad", "b_r") if order == 2 else ("b_a", "b_r")
+    return Fit(name, dict(zip(keys, map(float, th))), nrmse_fit(meas[:ntr], y_tr),
+               nrmse_fit(meas[ntr:], y_va), vaf(meas[ntr:], y_va))
+
+
+def fit_drag(drive, v, dt, train_frac=0.7, window_s=2.0, with_bias=False, name="x") -> Fit:
+    drive, v = np.asarray(drive, float), np.asarray(v, float)
+    n = len(v)
+    ntr = int(n * train_frac)
+    w = max(2, int(round(window_s / dt)))
+    a = np.gradient(v, dt)
+    cols = [-v] + ([np.ones(n)] if with_bias else [])
+    Phi = np.stack(cols, axis=1)[:ntr]
+    th0, *_ = np.linalg.lstsq(Phi, (a - drive)[:ntr], rcond=None)
+    th0[0] = max(th0[0], 1e-3)
+
+    def sim(th, lo, hi):
+        return simulate_velocity_windows(th[0], drive[lo:hi], v[lo:hi], dt, w,
+                                         th[1] if with_bias else 0.0)
+
+    lb = [0.0] + ([-20.0] if with_bias else [])
+    ub = [10.0] + ([20.0] if with_bias else [])
+    th0 = np.clip(th0, np.array(lb) + 1e-9, np.array(ub) - 1e-9)
+    sol = least_squares(lambda th: sim(th, 0, ntr) - v[:ntr], th0, bounds=(lb, ub))
+    th = sol.x
+    y_tr = sim(th, 0, ntr)
+    y_va = sim(th, ntr, n)
+    extra = {"bias": float(th[1])} if with_bias else {}
+    return Fit(name, {"c": float(th[0])}, nrmse_fit(v[:ntr], y_tr), nrmse_fit(v[ntr:], y_va),
+               vaf(v[ntr:], y_va), extra)
+
+
+@dataclass
+class Identification:
+    dt: float
+    fits: dict
+
+    def params(self) -> dict:
+        """Flat MpcParams keys -> values."""
+        f = self.fits
+        out = {}
+        if "theta2" in f:
+            c = f["theta2"].coeffs
+            out.update({"coeffs.b_theta_theta": c["b_aa"], "coeffs.b_theta_dtheta": c["b_ad"],
+                        "coeffs.b_theta_r": c["b_r"]})
+        if "phi2" in f:
+            c = f["phi2"].coeffs
+            out.update({"coeffs.b_phi_phi": c["b_aa"], "coeffs.b_phi_dphi": c["b_ad"],
+                        "coeffs.b_phi_r": c["b_r"]})
+        if "theta1" in f:
+            c = f["theta1"].coeffs
+            out.update({"coeffs.b1_theta_theta": c["b_a"], "coeffs.b1_theta_r": c["b_r"]})
+        if "phi1" in f:
+            c = f["phi1"].coeffs
+            out.update({"coeffs.b1_phi_phi": c["b_a"], "coeffs.b1_phi_r": c["b_r"]})
+        for ax in "xyz":
+            if ax in f:
+                out[f"coeffs.c_{ax}"] = f[ax].coeffs["c"]
+        return out
+
+    def report(self) -> str:
+        lines = [f"{'signal':8s} {'coefficients':52s} fit_train% fit_val% VAF_val%"]
+        for k, ft in self.fits.items():
+            cs = ", ".join(f"{a}={b:.4g}" for a, b in {**ft.coeffs, **ft.extra}.items())
+            lines.append(f"{k:8s} {cs:52s} {ft.fit_train:9.1f} {ft.fit_val:8.1f} {ft.vaf_val:8.1f}")
+        return "\n".join(lines)
+
+
+def identify(sig: dict, train_frac: float = 0.7) -> Identification:
+    t = np.asarray(sig["t"], float)
+    dts = np.diff(t)
+    if len(t) < 50 or np.any(dts <= 0) or np.ptp(dts) > 1e-3 * np.mean(dts) + 1e-9:
+        raise ValueError("t must be uniformly sampled and increasing with >= 50 samples")
+    dt = float(np.mean(dts))
+    th_c, ph_c = np.asarray(sig["theta_cmd"], float), np.asarray(sig["phi_cmd"], float)
+    th, ph = np.asarray(sig["theta"], float), np.asarray(sig["phi"], float)
+    if "v_N" in sig:
+        vN = np.asarray(sig["v_N"], float)
+    else:
+        vW = np.asarray(sig["v_W"], float)
+        yaw = np.asarray(sig["yaw"], float)
+        c, s = np.cos(yaw), np.sin(yaw)
+        vN = np.stack([c * vW[:, 0] + s * vW[:, 1], -s * vW[:, 0] + c * vW[:, 1], vW[:, 2]], axis=1)
+    fits = {
+        "theta2": fit_attitude(th_c, th, dt, 2, train_frac, "theta2"),
+        "phi2": fit_attitude(ph_c, ph, dt, 2, train_frac, "phi2"),
+        "theta1": fit_attitude(th_c, th, dt, 1, train_frac, "theta1"),
+        "phi1": fit_attitude(ph_c, ph, dt, 1, train_frac, "phi1"),
+        "x": fit_drag(G * th, vN[:, 0], dt, train_frac, name="x"),
+        "y": fit_drag(-G * ph, vN[:, 1], dt, train_frac, name="y"),
+    }
+    if "az_cmd" in sig:
+        fits["z"] = fit_drag(np.asarray(sig["az_cmd"], float), vN[:, 2], dt, train_frac,
+                             with_bias=True, name="z")
+    return Identification(dt, fits)
+
+
+def to_yaml(ident: Identification, node: str = "mpc") -> str:
+    lines = [f"# Linear MPC model identified from a recorded flight (thesis 3.4.2).",
+             f"# dt = {ident.dt:.4f} s; held-out validation fit (NRMSE %) / VAF %:"]
+    for k, ft in ident.fits.items():
+        lines.append(f"#   {k}: fit {ft.fit_val:.1f} %, VAF {ft.vaf_val:.1f} %"
+                     + (f", vertical bias {ft.extra['bias']:+.3f} m/s^2" if "bias" in ft.extra else ""))
+    lines += [f"{node}:", "  ros__parameters:", "    coeffs:"]
+    for k, v in ident.params().items():
+        lines.append(f"      {k.split('.', 1)[1]}: {v:.6g}")
+    return "\n".join(lines) + "\n"
+
+
+def load_signals(path: str | Path) -> dict:
+    path = Path(path)
+    if path.suffix == ".npz":
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    if path.suffix == ".csv":
+        data = np.genfromtxt(path, delimiter=",", names=True)
+        sig = {k: np.asarray(data[k], float) for k in data.dtype.names}
+        if "vx" in sig:
+            sig["v_N"] = np.stack([sig.pop("vx"), sig.pop("vy"), sig.pop("vz")], axis=1)
+        return sig
+    raise ValueError(f"{path}: expected a .npz or .csv file")
+
+
+# ---------------------------------------------------------------------- synthetic data
+def synthetic_flight(coeffs: dict, duration_s=120.0, dt=0.01, noise_att=math.radians(0.2),
+                     noise_vel=0.02, seed=0) -> dict:
+    """A 'manual flight' of the model with known coefficients: smooth random attitude and
+    vertical commands (low-pass filtered noise), position held loosely by a PD on velocity."""
+    rng = np.random.default_rng(seed)
+    n = int(duration_s / dt)
+
+    def smooth(sigma, tau):
+        w = rng.normal(0.0, 1.0, n)
+        y = np.zeros(n)
+        a = math.exp(-dt / tau)
+        for k in range(1, n):
+            y[k] = a * y[k - 1] + math.sqrt(1 - a * a) * w[k]
+        return sigma * y
+
+    th_c = smooth(math.radians(6), 0.4)
+    ph_c = smooth(math.radians(6), 0.4)
+    az = smooth(1.0, 0.5)
+    b2t = (coeffs["b_theta_theta"], coeffs["b_theta_dtheta"], coeffs["b_theta_r"])
+    b2p = (coeffs["b_phi_phi"], coeffs["b_phi_dphi"], coeffs["b_phi_r"])
+    # pilot: weak velocity feedback so the vehicle does not drift away
+    th = np.zeros(n); ph = np.zeros(n); v = np.zeros((n, 3))
+    xt = np.zeros(2); xp = np.zeros(2)
+    At = np.array([[0, 1], [-b2t[0], -b2t[1]]]); Bt = np.array([0, b2t[2]])
+    Ap = np.array([[0, 1], [-b2p[0], -b2p[1]]]); Bp = np.array([0, b2p[2]])
+    Adt, Bdt = _zoh(At, Bt[:, None], dt)
+    Adp, Bdp = _zoh(Ap, Bp[:, None], dt)
+    cx, cy, cz = coeffs["c_x"], coeffs["c_y"], coeffs["c_z"]
+    for k in range(n):
+        th[k], ph[k] = xt[0], xp[0]
+        th_c[k] -= 0.02 * v[k, 0]
+        ph_c[k] += 0.02 * v[k, 1]
+        az[k] -= 0.3 * v[k, 2]
+        xt = Adt @ xt + Bdt[:, 0] * th_c[k]
+        xp = Adp @ xp + Bdp[:, 0] * ph_c[k]
+        if k + 1 < n:
+            # exact ZOH of v' = -c v + drive (drive held over the step)
+            for j, (c, d) in enumerate(((cx, G * th[k]), (cy, -G * ph[k]), (cz, az[k]))):
+                ad = math.exp(-c * dt)
+                v[k + 1, j] = ad * v[k, j] + (1 - ad) / c * d
+    return {"t": np.arange(n) * dt, "theta_cmd": th_c, "phi_cmd": ph_c,
+            "theta": th + rng.normal(0, noise_att, n), "phi": ph + rng.normal(0, noise_att, n),
+            "v_N": v + rng.normal(0, noise_vel, (n, 3)), "az_cmd": az}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="safemav-mpc-identify", description=__doc__.split("\n")[0])
+    ap.add_argument("signals", help=".npz or .csv with the recorded signals")
+    ap.add_argument("-o", "--output", help="ROS 2 parameter YAML to write")
+    ap.add_argument("--node", default="mpc", help="node name in the YAML (default mpc)")
+    ap.add_argument("--train-frac", type=float, default=0.7)
+    a = ap.parse_args(argv)
+    try:
+        sig = load_signals(a.signals)
+        ident = identify(sig, a.train_frac)
+    except (OSError, KeyError, ValueError) as e:
+        print(f"identify: {e}", file=sys.stderr)
+        return 2
+    print(ident.report())
+    text = to_yaml(ident, a.node)
+    if a.output:
+        Path(a.output).write_text(text)
+        print(f"wrote {a.output}")
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
