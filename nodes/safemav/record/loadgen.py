@@ -156,8 +156,13 @@ def publish_schedule(rates: dict[str, float], duration_s: float) -> list[tuple[f
 
 
 def run(scale: float = 2.0, duration_s: float = 5.0, topics: list[str] | None = None,
-        wait_subscribers_s: float = 20.0, context=None) -> dict:
-    """Publish the graph's traffic (rates × scale) in real time; returns counts and timing."""
+        wait_subscribers_s: float = 20.0, context=None, progress: dict | None = None,
+        stop=None) -> dict:
+    """Publish the graph's traffic (rates × scale) in real time; returns counts and timing.
+
+    ``progress`` (a dict) is updated in place with the per-topic counts while publishing and gets
+    ``"started"`` = True once publishing begins; ``stop()`` ends the run early when it returns True.
+    """
     import time
 
     import rclpy
@@ -181,7 +186,10 @@ def run(scale: float = 2.0, duration_s: float = 5.0, topics: list[str] | None = 
         time.sleep(0.05)
     matched = all(p.get_subscription_count() > 0 for p in pubs.values())
     time.sleep(0.5)  # let reliable endpoints finish matching
-    counts = {t: 0 for t in sel}
+    counts = progress if progress is not None else {}
+    counts.update({t: 0 for t in sel})
+    if progress is not None:
+        progress["started"] = True
     lag_max = 0.0
     t0 = time.monotonic()
     for t_rel, topic, k in sched:
@@ -190,8 +198,11 @@ def run(scale: float = 2.0, duration_s: float = 5.0, topics: list[str] | None = 
             time.sleep(t_rel - now)
         else:
             lag_max = max(lag_max, now - t_rel)
+        if stop is not None and stop():
+            break
         pubs[topic].publish(payload[(topic, k)])
         counts[topic] += 1
+    counts = {t: counts[t] for t in sel}
     elapsed = time.monotonic() - t0
     time.sleep(0.2)
     node.destroy_node()

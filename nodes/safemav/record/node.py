@@ -183,7 +183,39 @@ class _NotYet(Exception):
     """The topic has no publisher yet (its QoS is unknown): look again at the next discovery."""
 
 
+def ros_args_from_cli(argv: list[str]) -> list[str]:
+    """``safemav record [-o PATH] [TOPIC ...] [--exclude ...] [--compression ...]`` → ROS arguments."""
+    import argparse
+    ap = argparse.ArgumentParser(prog="safemav record", description="record topics into MCAP (Ctrl-C to stop)")
+    ap.add_argument("topics", nargs="*", help="topics to record (default: all, new ones picked up)")
+    ap.add_argument("-o", "--path", default="", help="X.mcap or a bag directory")
+    ap.add_argument("--exclude", default="", help="topics not to record (comma separated, ~regex)")
+    ap.add_argument("--compression", choices=("zstd", "lz4", "none"), default=None)
+    ap.add_argument("--chunk-size", type=int, default=None, help="chunk size [bytes]")
+    ap.add_argument("--chunk-max-age", type=float, default=None, help="max chunk age [s]")
+    ap.add_argument("--split-bytes", type=int, default=None)
+    ap.add_argument("--split-duration", type=float, default=None)
+    ap.add_argument("--include-hidden", action="store_true")
+    ap.add_argument("--use-sim-time", action="store_true")
+    a = ap.parse_args(argv)
+    ros = []
+    for key, v in (("path", a.path), ("topics", ",".join(a.topics)), ("exclude", a.exclude),
+                   ("compression", a.compression), ("chunk_size_bytes", a.chunk_size),
+                   ("chunk_max_age_s", a.chunk_max_age), ("split_bytes", a.split_bytes),
+                   ("split_duration_s", a.split_duration)):
+        if v not in (None, ""):
+            ros += ["-p", f"{key}:={v}"]
+    if a.include_hidden:
+        ros += ["-p", "include_hidden:=true"]
+    if a.use_sim_time:
+        ros += ["-p", "use_sim_time:=true"]
+    return ["safemav-record", "--ros-args"] + ros if ros else ["safemav-record"]
+
+
 def main(argv=None) -> int:
+    """``ros2 run``/``python -m safemav.record.node [--ros-args ...]``, or ``safemav record [options]``."""
+    if argv is not None and "--ros-args" not in argv:
+        argv = ros_args_from_cli(list(argv))
     return run_node(RecorderNode, argv)
 
 

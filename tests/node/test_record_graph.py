@@ -1,0 +1,122 @@
+"""Recorder as a separate process: no loss at twice the graph's nominal rates; SIGKILL + recover."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from safemav.record import loadgen
+from safemav.record.bag import recover
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def published(topic: str, k: int):
+    """What subscribers receive for message k (float32 fields rounded like on the wire)."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    m = loadgen.make_message(topic, k)
+    return deserialize_message(serialize_message(m), type(m))
+
+
+def _same(ref, other, path="msg"):
+    """Field-by-field equality of an rclpy message with a decoded one (mcap_ros2 / rosbags)."""
+    if hasattr(ref, "get_fields_and_field_types"):
+        for f in ref.get_fields_and_field_types():
+            _same(getattr(ref, f), getattr(other, f), f"{path}.{f}")
+        return
+    if isinstance(ref, (str, bool, int, float)):
+        assert ref == other, f"{path}: {ref!r} != {other!r}"
+        return
+    a, b = list(ref), list(other)
+    assert len(a) == len(b), f"{path}: length {len(a)} != {len(b)}"
+    for i, (x, y) in enumerate(zip(a, b)):
+        _same(x, y, f"{path}[{i}]")
+
+
+def _start_recorder(tmp_path: Path, domain: int, extra: list[str] = ()) -> tuple[subprocess.Popen, Path]:
+    out = tmp_path / "graph.mcap"
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    cmd = [sys.executable, "-m", "safemav.record.node", "--ros-args", "-p", f"path:={out}",
+           "-p", "discovery_period_s:=0.2", *extra]
+    proc = subprocess.Popen(cmd, env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    return proc, out
+
+
+def _decoded_by_topic(path: Path) -> dict[str, list]:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    out: dict[str, list] = {}
+    with open(path, "rb") as f:
+        r = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, ch, _, dec in r.iter_decoded_messages(topics=list(loadgen.GRAPH), log_time_order=False):
+            out.setdefault(ch.topic, []).append(dec)
+    return out
+
+
+def test_no_loss_at_twice_the_nominal_rates(ros, tmp_path):
+    proc, out = _start_recorder(tmp_path, ros.domain_id)
+    try:
+        res = loadgen.run(scale=2.0, duration_s=5.0, context=ros.context, wait_subscribers_s=30.0)
+        assert res["matched"], "recorder never subscribed to every topic"
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        log = proc.communicate(timeout=30)[0].decode(errors="replace")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, log
+    assert res["total"] >= 21000  # 4300 msg/s for 5 s
+    got = _decoded_by_topic(out)
+    assert {t: len(got.get(t, [])) for t in res["published"]} == res["published"], log
+    # every message is the one published (order within a topic preserved)
+    for topic, msgs in got.items():
+        for k in range(0, len(msgs), 7):
+            _same(published(topic, k), msgs[k], f"{topic}[{k}]")
+
+
+def test_sigkill_leaves_a_recoverable_file(ros, tmp_path):
+    chunk_age = 0.5
+    proc, out = _start_recorder(tmp_path, ros.domain_id, ["-p", f"chunk_max_age_s:={chunk_age}"])
+    progress: dict = {}
+    stop = threading.Event()
+    th = threading.Thread(target=loadgen.run, kwargs=dict(scale=1.0, duration_s=20.0, context=ros.context,
+                                                          wait_subscribers_s=30.0, progress=progress,
+                                                          stop=stop.is_set))
+    th.start()
+    try:
+        end = time.monotonic() + 40
+        while not progress.get("started") and time.monotonic() < end:
+            time.sleep(0.05)
+        assert progress.get("started")
+        time.sleep(3.0)
+        at_kill = {t: n for t, n in progress.items() if t != "started"}
+        proc.kill()  # SIGKILL: no cleanup at all
+        proc.wait(timeout=10)
+    finally:
+        stop.set()
+        th.join(timeout=30)
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    res = recover(out, tmp_path / "recovered.mcap")
+    assert not res.complete and res.messages > 0
+    got = _decoded_by_topic(res.output)
+    n_pub = sum(at_kill.values())
+    recovered = sum(len(v) for v in got.values())
+    rate = sum(r for _, r in loadgen.GRAPH.values())
+    # only the open chunk (at most chunk_max_age of traffic, plus delivery slack) may be missing
+    assert recovered >= n_pub - rate * (chunk_age + 0.5), (recovered, n_pub)
+    assert recovered <= n_pub
+    for topic, msgs in got.items():  # what was recovered is a gap-free prefix of what was published
+        assert len(msgs) <= at_kill[topic]
+        for k in (0, len(msgs) // 2, len(msgs) - 1):
+            _same(published(topic, k), msgs[k], f"{topic}[{k}]")
+    # and independent readers accept the rebuilt file
+    from rosbags.highlevel import AnyReader
+    with AnyReader([res.output]) as r:
+        assert sum(1 for c, _, _ in r.messages() if c.topic in loadgen.GRAPH) == recovered
