@@ -17,7 +17,6 @@ NODES = {
     "tracking_node": "safemav.tracking.node:main",
     "arm_node": "safemav.arm.node:main",
     "recorder_node": "safemav.record.node:main",
-    "heartbeat_node": "safemav.common.demo:main",
 }
 
 setup(

@@ -1,0 +1,4 @@
+mission:
+  ros__parameters:
+    mission: hover
+    takeoff_altitude_m: 2.0
