@@ -299,3 +299,21 @@ def test_shift_moves_the_trajectory_by_one_tick_on_both_grids(params):
         expect = np.minimum(n.times + p.dt_s, n.times[-1])
         assert np.allclose(n.X[:-1, 0], expect[:-1])
         assert np.allclose(n.U[:-1, 3], np.minimum(n.times[:-2] + p.dt_s, n.times[-2]))
+
+
+def test_lead_limit_escapes_the_180deg_zero_gradient_trap(params):
+    """Exact 180° yaw reference [0,0,1,0] from exact hover: eq 4.3d has zero gradient, so without
+    the lead limit the NMPC never turns (DESIGN trap); with it, the yaw step proceeds."""
+    final = {}
+    for lead in (3.1416, 1.5):
+        n = Nmpc(with_(params, max_q_lead_rad=lead))
+        ref = NmpcReference.hover([1, 0, 3], 0.0, n.p)
+        ref.q[:] = [0.0, 0.0, 1.0, 0.0]
+        x, plant = hover_state([1, 0, 3]), CL.Plant()
+        for _ in range(200):
+            s = n.solve(x, ref)
+            for _ in range(10):
+                x = plant.step(x, s.u0)
+        final[lead] = math.degrees(quat.angle_between(x[3:7], [0.0, 0.0, 1.0, 0.0]))
+    assert final[3.1416] > 179.0
+    assert final[1.5] < 30.0

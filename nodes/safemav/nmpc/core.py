@@ -294,6 +294,10 @@ class Nmpc:
         P[:-1, I_U] = ref.u_ff
 
         Xw, Uw = self._Xw, self._Uw
+        if self.consecutive_fallbacks >= 3:
+            # the warm start may be what keeps failing: cold-start from the measured state
+            self.initialized = False
+            self.have_solution = False
         if not self.initialized:
             Xw[:] = x0
             Uw[:] = np.clip(ref.u_ff, self.u_min, self.u_max)
