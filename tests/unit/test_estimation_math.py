@@ -259,3 +259,50 @@ def test_status_before_initialisation_and_without_imu():
     assert f.initialised and f.output(0.01).status == "ok"
     # IMU silent for longer than timeouts.imu_s -> lost
     assert f.output(0.01 + 2 * P0.timeouts.imu_s).status == "lost"
+
+
+def test_body_output_transforms_and_covariances_match_numerical_jacobians():
+    prm = _prm(P0)
+    for _ in range(3):
+        x = rand_state(RNG)
+        q_BS = rand_q(RNG, 0.5)
+        r_BS = RNG.normal(size=3) * 0.1
+        a, w = RNG.normal(size=3) + [0, 0, 9.81], RNG.normal(size=3)
+        A = RNG.normal(size=(K.NE, K.NE)) * 0.01
+        P = A @ A.T
+
+        def body(xx):
+            out = K.body_output(xx, P, a, w, 0.0, prm, q_BS, r_BS, 0.0)
+            return out[3], out[6], out[5], out[7]       # r_WB, q_WB, v_B, w_B
+
+        r_WB, q_WB, v_B, w_B = body(x)
+        # frames: B pose from the S pose and T_BS
+        C_WS = quat.to_matrix(x[6:10])
+        assert np.allclose(r_WB + quat.to_matrix(q_WB) @ r_BS, x[0:3], atol=1e-12)
+        assert np.allclose(quat.to_matrix(q_WB) @ quat.to_matrix(q_BS), C_WS, atol=1e-12)
+        assert np.allclose(w_B, quat.to_matrix(q_BS) @ (w - x[10:13]), atol=1e-12)
+        Jp, Jt = np.zeros((6, K.NE)), np.zeros((6, K.NE))   # numerical d(body)/d(dx)
+        eps = 1e-6
+        for i in range(K.NE):
+            d = np.zeros(K.NE)
+            d[i] = eps
+            rp, qp, vp, wp = body(boxplus(x, d))
+            rm, qm, vm, wm = body(boxplus(x, -d))
+            Jp[0:3, i] = (rp - rm) / (2 * eps)
+            Jp[3:6, i] = quat.log(quat.multiply(qp, quat.conjugate(qm))) / (2 * eps)   # about W axes
+            Jt[0:3, i] = (vp - vm) / (2 * eps)
+            Jt[3:6, i] = (wp - wm) / (2 * eps)
+        out = K.body_output(x, P, a, w, 0.0, prm, q_BS, r_BS, 0.0)
+        assert np.allclose(out[8], Jp @ P @ Jp.T, atol=1e-9)
+        # twist: only the lever-arm term (w x r_BS) of v_B is neglected -> exact for r_BS = 0
+        assert np.allclose(out[9][3:6, 3:6], (Jt @ P @ Jt.T)[3:6, 3:6], atol=1e-9)
+        out0 = K.body_output(x, P, a, w, 0.0, prm, q_BS, np.zeros(3), 0.0)
+        Jt0 = np.zeros((6, K.NE))
+        for i in range(K.NE):
+            d = np.zeros(K.NE)
+            d[i] = eps
+            o1 = K.body_output(boxplus(x, d), P, a, w, 0.0, prm, q_BS, np.zeros(3), 0.0)
+            o2 = K.body_output(boxplus(x, -d), P, a, w, 0.0, prm, q_BS, np.zeros(3), 0.0)
+            Jt0[0:3, i] = (o1[5] - o2[5]) / (2 * eps)
+            Jt0[3:6, i] = (o1[7] - o2[7]) / (2 * eps)
+        assert np.allclose(out0[9], Jt0 @ P @ Jt0.T, atol=1e-9)

@@ -160,6 +160,7 @@ class Eskf:
         self._r_BS = np.array(e.r_BS_m, dtype=float)
         self._acc_max2 = p.imu.acc_max ** 2
         self._gyro_max2 = p.imu.gyro_max ** 2
+        self._gyro_var = p.imu.gyro_noise_density ** 2 * p.imu.rate_hz   # one sample's variance
 
     # ------------------------------------------------------------------ properties
     @property
@@ -278,36 +279,9 @@ class Eskf:
         t_state = float(self._T[s])
         if t_q is None:
             t_q = t_state
-        r_WS, v_WS, q_WS = x[0:3].copy(), x[3:6].copy(), x[6:10].copy()
-        b_g, b_a = x[10:13].copy(), x[13:16].copy()
-        w_S = self._W[s] - b_g
         dt = min(max(t_q - t_state, 0.0), p.timeouts.max_extrapolation_s)
-        if dt > 0.0:
-            aW = quat.to_matrix(q_WS) @ (self._A[s] - b_a)
-            aW[2] -= p.gravity_mps2
-            r_WS = r_WS + v_WS * dt + 0.5 * aW * dt * dt
-            v_WS = v_WS + aW * dt
-            q_WS = quat.normalize(quat.multiply(q_WS, quat.exp(w_S * dt)))
-        C_WS = quat.to_matrix(q_WS)
-        q_WB = quat.normalize(quat.multiply(q_WS, quat.conjugate(self._q_BS)))
-        C_WB = C_WS @ self._C_BS.T
-        w_B = self._C_BS @ w_S
-        r_WB = r_WS - C_WB @ self._r_BS
-        v_WB = v_WS - C_WB @ np.cross(w_B, self._r_BS)
-        v_B = C_WB.T @ v_WB
-        # pose covariance: [dr_WB; dphi_W] = Jp dx, dphi_W = C_WS dtheta (rotation about W axes)
-        Jp = np.zeros((6, K.NE))
-        Jp[0:3, 0:3] = np.eye(3)
-        Jp[0:3, 6:9] = quat.skew(C_WB @ self._r_BS) @ C_WS
-        Jp[3:6, 6:9] = C_WS
-        pose_cov = Jp @ Pf @ Jp.T
-        # twist covariance in B: v_B = C_BS (C_SW v_WS) (lever-arm term neglected), w_B = C_BS (w~ - b_g)
-        Jt = np.zeros((6, K.NE))
-        Jt[0:3, 3:6] = self._C_BS @ C_WS.T
-        Jt[0:3, 6:9] = self._C_BS @ quat.skew(C_WS.T @ v_WS)
-        Jt[3:6, 9:12] = -self._C_BS
-        twist_cov = Jt @ Pf @ Jt.T
-        twist_cov[3:6, 3:6] += np.eye(3) * (p.imu.gyro_noise_density ** 2 * p.imu.rate_hz)
+        r_WS, v_WS, q_WS, r_WB, v_WB, v_B, q_WB, w_B, pose_cov, twist_cov = K.body_output(
+            x, Pf, self._A[s], self._W[s], dt, self._prm, self._q_BS, self._r_BS, self._gyro_var)
         pose_age = t_q - self._t_pose
         t_imu_age = t_q - t_state
         if t_imu_age > p.timeouts.imu_s or pose_age > p.timeouts.lost_s:
@@ -316,9 +290,9 @@ class Eskf:
             status = "degraded"
         else:
             status = "ok"
-        return Estimate(t_state + dt, status, r_WB, v_WB, v_B, q_WB, w_B,
-                        0.5 * (pose_cov + pose_cov.T), 0.5 * (twist_cov + twist_cov.T), b_g, b_a,
-                        x[16:19].copy(), x[19:23].copy(), r_WS, v_WS, q_WS, Pf, pose_age, counters)
+        return Estimate(t_state + dt, status, r_WB, v_WB, v_B, q_WB, w_B, pose_cov, twist_cov,
+                        x[10:13].copy(), x[13:16].copy(), x[16:19].copy(), x[19:23].copy(),
+                        r_WS, v_WS, q_WS, Pf, pose_age, counters)
 
     # ------------------------------------------------------------------ internals
     def _index_before(self, t, lo):

@@ -300,3 +300,56 @@ def update(X, P, s, zr, zq, prm, gate, out):
             Pm[j, i] = v
     inject(x, dx)
     return 1
+
+
+@njit(cache=True)
+def body_output(x, P, a_S, w_meas, dt, prm, q_BS, r_BS, gyro_var):
+    """State of the body frame B from the IMU state (optionally extrapolated by dt with the last
+    IMU sample) and the Odometry covariances.  Returns
+    (r_WS, v_WS, q_WS, r_WB, v_WB, v_B, q_WB, w_B, pose_cov (6x6), twist_cov (6x6)).
+    pose_cov: [dr_WB; dphi] with the rotation error dphi about the W axes (q = Exp(dphi) ⊗ q_bar);
+    twist_cov: [v_B; w_B] in B (lever-arm term of v_B neglected; w_B includes gyro white noise)."""
+    r_WS = x[0:3].copy()
+    v_WS = x[3:6].copy()
+    q_WS = x[6:10].copy()
+    w_S = w_meas - x[10:13]
+    if dt > 0.0:
+        aW = qmat(q_WS) @ (a_S - x[13:16])
+        aW[2] -= prm[P_G]
+        for i in range(3):
+            r_WS[i] += v_WS[i] * dt + 0.5 * aW[i] * dt * dt
+            v_WS[i] += aW[i] * dt
+        q_WS = qnormalize(qmul(q_WS, qexp(w_S * dt)))
+    C_WS = qmat(q_WS)
+    C_BS = qmat(q_BS)
+    q_WB = qnormalize(qmul(q_WS, qconj(q_BS)))
+    C_WB = C_WS @ C_BS.T
+    w_B = C_BS @ w_S
+    lever = C_WB @ r_BS
+    r_WB = r_WS - lever
+    wxr = np.empty(3)
+    wxr[0] = w_B[1] * r_BS[2] - w_B[2] * r_BS[1]
+    wxr[1] = w_B[2] * r_BS[0] - w_B[0] * r_BS[2]
+    wxr[2] = w_B[0] * r_BS[1] - w_B[1] * r_BS[0]
+    v_WB = v_WS - C_WB @ wxr
+    v_B = C_WB.T @ v_WB
+    Jp = np.zeros((6, NE))
+    Sl = skew(lever) @ C_WS
+    Jt = np.zeros((6, NE))
+    CBW = C_BS @ C_WS.T
+    Sv = C_BS @ skew(C_WS.T @ v_WS)
+    for i in range(3):
+        Jp[i, i] = 1.0
+        for j in range(3):
+            Jp[i, 6 + j] = Sl[i, j]
+            Jp[3 + i, 6 + j] = C_WS[i, j]
+            Jt[i, 3 + j] = CBW[i, j]
+            Jt[i, 6 + j] = Sv[i, j]
+            Jt[3 + i, 9 + j] = -C_BS[i, j]
+    pc = Jp @ P @ Jp.T
+    tc = Jt @ P @ Jt.T
+    for i in range(3):
+        tc[3 + i, 3 + i] += gyro_var
+    pose_cov = 0.5 * (pc + pc.T)
+    twist_cov = 0.5 * (tc + tc.T)
+    return r_WS, v_WS, q_WS, r_WB, v_WB, v_B, q_WB, w_B, pose_cov, twist_cov
