@@ -104,13 +104,13 @@ def _finite(*arrays) -> bool:
 def attitude_from_thrust_dir(t_W: np.ndarray, yaw_rad: float) -> np.ndarray:
     """q_WB whose body z axis is t_W and whose ZYX yaw is yaw_rad."""
     z = t_W / np.linalg.norm(t_W)
-    xc = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
-    y = np.cross(z, xc)
-    ny = np.linalg.norm(y)
-    if ny < 1e-6:
+    yc = np.array([-math.sin(yaw_rad), math.cos(yaw_rad), 0.0])
+    x = np.cross(yc, z)
+    nx = np.linalg.norm(x)
+    if nx < 1e-6:
         return quat.from_yaw(yaw_rad)
-    y /= ny
-    x = np.cross(y, z)
+    x /= nx
+    y = np.cross(z, x)
     return quat.from_matrix(np.stack([x, y, z], axis=1))
 
 

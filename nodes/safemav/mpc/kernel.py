@@ -200,19 +200,19 @@ def mpc_tick(coef, n_att, dt, r_WB, v_WB, q_WB, w_B, has_w, r_ref, v_ref, a_ref,
     z0 = cy * tNx - sy * tNy
     z1 = sy * tNx + cy * tNy
     z2 = tNz
-    xc0 = math.cos(yaw_cmd)
-    xc1 = math.sin(yaw_cmd)
-    # y = z x xc  (xc2 = 0)
-    y0 = -z2 * xc1
-    y1 = z2 * xc0
-    y2 = z0 * xc1 - z1 * xc0
-    ny = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
-    y0 /= ny
-    y1 /= ny
-    y2 /= ny
-    x0_ = y1 * z2 - y2 * z1
-    x1_ = y2 * z0 - y0 * z2
-    x2_ = y0 * z1 - y1 * z0
+    # ZYX-consistent heading: x_B = y_c x z_B / |.|, y_c = [-sin yaw, cos yaw, 0]; y_B = z_B x x_B
+    yc0 = -math.sin(yaw_cmd)
+    yc1 = math.cos(yaw_cmd)
+    x0_ = yc1 * z2
+    x1_ = -yc0 * z2
+    x2_ = yc0 * z1 - yc1 * z0
+    nx_ = math.sqrt(x0_ * x0_ + x1_ * x1_ + x2_ * x2_)
+    x0_ /= nx_
+    x1_ /= nx_
+    x2_ /= nx_
+    y0 = z1 * x2_ - z2 * x1_
+    y1 = z2 * x0_ - z0 * x2_
+    y2 = z0 * x1_ - z1 * x0_
     _quat_from_axes(x0_, x1_, x2_, y0, y1, y2, z0, z1, z2, q_cmd)
     a, b_, c_, d_ = q_cmd[0], q_cmd[1], q_cmd[2], q_cmd[3]
     info[0] = roll
