@@ -1,0 +1,133 @@
+"""Simulator node: the plant and the PixRacer emulator, with the graph's clock and the mocap.
+
+The emulator (its own thread) speaks MAVLink over UDP to the MAVLink node exactly as the PixRacer
+would; this node adds what the real lab provides besides the flight controller: ``/clock``
+(use_sim_time), the motion-capture pose ``/mocap/pose`` (with its noise and latency), and — for
+evaluation only — ``/ground_truth/odometry`` and ``/ground_truth/motors``.  Faults: scheduled by
+parameters (``fault.motor``, ``fault.at_s``, ``fault.efficiency``) or via ``/sim/inject_fault``.
+"""
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from safemav_interfaces.msg import MotorCommands
+from safemav_interfaces.srv import InjectFault
+
+from safemav.common import topics as T
+from safemav.common.params import param, section
+from safemav.common.rosconv import fill_odometry
+from safemav.common.rosnode import QOS_STREAM, SafemavNode, WARN, run_node, s_to_stamp
+
+from .core import Plant
+from .emulator import EmulatorParams, Px4Emulator, TickInfo
+from .schema import SimConfig
+
+
+@dataclass(frozen=True)
+class FaultSchedule:
+    motor: int = param(0, lo=0, hi=6, doc="motor (1..6) to degrade; 0 = no scheduled fault")
+    at_s: float = param(10.0, lo=0, unit="s", doc="sim time of the fault")
+    efficiency: float = param(0.0, lo=0, hi=1, doc="remaining thrust fraction (0 = complete failure)")
+
+
+@dataclass(frozen=True)
+class SimNodeParams(SimConfig):
+    emulator: EmulatorParams = section(EmulatorParams)
+    fault: FaultSchedule = section(FaultSchedule)
+    seed: int = param(1, lo=0, doc="seed of every random process of the run")
+    lockstep: bool = param(True, doc="advance only when the last tick's commands arrived (with a timeout)")
+    realtime: bool = param(False, doc="follow the wall clock")
+    mavlink_host: str = param("127.0.0.1", doc="where the MAVLink node listens")
+    mavlink_port: int = param(14540, lo=1, hi=65535)
+    bind_port: int = param(0, lo=0, hi=65535, doc="local UDP port of the emulator (0 = any free port)")
+    truth_every: int = param(1, lo=1, hi=100, doc="publish ground truth every n-th 10 ms tick")
+    speed_factor_unarmed: float = param(1.0, lo=0, hi=100, doc="free-run speed before OFFBOARD (x real time)")
+
+
+class SimNode(SafemavNode):
+    schema = SimNodeParams
+
+    def __init__(self, overrides: dict | None = None, **kwargs):
+        super().__init__("sim", overrides=overrides, **kwargs)
+        p = self.p
+        self.plant = Plant(p.vehicle, p.plant, seed=p.seed)
+        import dataclasses
+        ep = dataclasses.replace(p.emulator, lockstep=p.lockstep, realtime=p.realtime,
+                                 max_speed_factor=p.speed_factor_unarmed)
+        self.clock_pub = self.create_publisher(Clock, T.CLOCK, 10)
+        self.truth_pub = self.create_publisher(Odometry, T.GROUND_TRUTH, QOS_STREAM)
+        self.motors_pub = self.create_publisher(MotorCommands, T.GROUND_TRUTH_MOTORS, QOS_STREAM)
+        self.mocap_pub = self.create_publisher(PoseStamped, T.MOCAP_POSE, QOS_STREAM)
+        self.create_service(InjectFault, T.SRV_INJECT_FAULT, self._on_inject)
+        self._odom = Odometry()
+        self._odom.header.frame_id = T.WORLD_FRAME
+        self._odom.child_frame_id = T.BODY_FRAME
+        self._n = 0
+        self._last_mode = None
+        self.emu = Px4Emulator(self.plant, ep, udp=(p.mavlink_host, p.mavlink_port),
+                               bind=("127.0.0.1", p.bind_port), on_tick=self._on_tick)
+        if p.fault.motor > 0:
+            self.emu.inject_fault(p.fault.motor - 1, p.fault.efficiency, p.fault.at_s)
+            self.diag.set("scheduled_fault", f"motor {p.fault.motor} -> {p.fault.efficiency} at {p.fault.at_s} s")
+        self._publish_clock(self.plant.t)
+        self.emu.start()
+        self.diag.status(0, f"running, emulator on udp {self.emu.port}")
+
+    # called in the emulator thread after every 10 ms tick
+    def _on_tick(self, info: TickInfo) -> None:
+        self._publish_clock(info.t)
+        stamp = s_to_stamp(info.t)
+        if info.mocap is not None:
+            m = PoseStamped()
+            m.header.stamp = s_to_stamp(info.mocap.t_capture)
+            m.header.frame_id = T.WORLD_FRAME
+            m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(x) for x in info.mocap.r_WV)
+            o = m.pose.orientation
+            o.x, o.y, o.z, o.w = (float(x) for x in info.mocap.q_WV)
+            self.mocap_pub.publish(m)
+        self._n += 1
+        if self._n % self.p.truth_every == 0:
+            tr = info.truth
+            fill_odometry(self._odom, stamp, tr.r_WB, tr.q_WB, tr.v_WB, tr.w_B)
+            self.truth_pub.publish(self._odom)
+            mc = MotorCommands()
+            mc.header.stamp = stamp
+            mc.thrust_n = [float(x) for x in tr.f]
+            mc.reversed = [bool(w < 0) for w in tr.omega]
+            mc.failed = [bool(e < 0.5) for e in tr.efficiency]
+            self.motors_pub.publish(mc)
+        if info.mode != self._last_mode:
+            self._last_mode = info.mode
+            self.diag.set("fcu_mode", info.mode)
+        if info.truth.crashed:
+            self.diag.status(2, "vehicle crashed")
+
+    def _publish_clock(self, t: float) -> None:
+        c = Clock()
+        c.clock = s_to_stamp(t)
+        self.clock_pub.publish(c)
+
+    def _on_inject(self, req, resp):
+        if not 1 <= req.motor <= 6 or not (0.0 <= req.efficiency <= 1.0) or not math.isfinite(req.at_time_s):
+            resp.success, resp.message = False, "motor must be 1..6 and efficiency in [0, 1]"
+            return resp
+        at = req.at_time_s if req.at_time_s > 0 else None
+        self.emu.inject_fault(req.motor - 1, req.efficiency, at)
+        resp.success = True
+        resp.message = f"motor {req.motor} -> efficiency {req.efficiency} at {'now' if at is None else at}"
+        self.diag.event(WARN, f"fault injected: {resp.message}")
+        return resp
+
+    def close(self) -> None:
+        self.emu.stop()
+        self.diag.set("emulator_stats", self.emu.stats)
+
+
+def main(argv=None):
+    return run_node(SimNode, argv)
