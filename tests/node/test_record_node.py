@@ -1,0 +1,157 @@
+"""Recorder node in-process: what independent readers get back is what was published; replay."""
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
+
+from safemav.common.rosnode import QOS_LATCHED, QOS_STREAM
+from safemav.record import loadgen
+from safemav.record.node import RecorderNode, message_class
+from safemav.record.replay import replay
+
+N_PER_TOPIC = 25
+
+
+def _wire(m):
+    return deserialize_message(serialize_message(m), type(m))
+
+
+def _same(ref, other, path="msg"):
+    if hasattr(ref, "get_fields_and_field_types"):
+        for f in ref.get_fields_and_field_types():
+            _same(getattr(ref, f), getattr(other, f), f"{path}.{f}")
+        return
+    if isinstance(ref, (str, bool, int, float)):
+        assert ref == other, f"{path}: {ref!r} != {other!r}"
+        return
+    a, b = list(ref), list(other)
+    assert len(a) == len(b), f"{path}: length {len(a)} != {len(b)}"
+    for i, (x, y) in enumerate(zip(a, b)):
+        _same(x, y, f"{path}[{i}]")
+
+
+def _record_graph(ros, path, late_topic="/late/odometry"):
+    """Record N_PER_TOPIC messages of every graph topic, a latched topic published before the
+    recorder started and a topic that appears while recording.  Returns {topic: [messages]}."""
+    pub_node = ros.node("publisher")
+    from std_msgs.msg import String
+    latched = pub_node.create_publisher(String, "/latched/info", QOS_LATCHED)
+    latched.publish(String(data="published before the recorder existed"))
+    rec = ros.add(RecorderNode(overrides={"path": str(path), "discovery_period_s": 0.1,
+                                          "chunk_size_bytes": 8192}, context=ros.context))
+    pubs = {t: pub_node.create_publisher(message_class(ty), t, QOS_STREAM) for t, (ty, _) in loadgen.GRAPH.items()}
+    assert ros.spin_until(lambda: all(t in rec.subs for t in pubs) and "/latched/info" in rec.subs
+                          and all(p.get_subscription_count() for p in pubs.values()), 15)
+    sent: dict[str, list] = {"/latched/info": [String(data="published before the recorder existed")]}
+    for k in range(N_PER_TOPIC):
+        for t, p in pubs.items():
+            m = loadgen.make_message(t, k)
+            p.publish(m)
+            sent.setdefault(t, []).append(_wire(m))
+        ros.spin_for(0.002)
+    # a topic that appears while recording is picked up by the periodic discovery
+    from nav_msgs.msg import Odometry
+    late = pub_node.create_publisher(Odometry, late_topic, QOS_STREAM)
+    assert ros.spin_until(lambda: late_topic in rec.subs and late.get_subscription_count() > 0, 10)
+    for k in range(5):
+        m = loadgen.make_message("/odometry", 1000 + k)
+        late.publish(m)
+        sent.setdefault(late_topic, []).append(_wire(m))
+    assert ros.spin_until(lambda: all(rec.counts().get(t, 0) >= len(v) for t, v in sent.items()), 10)
+    files = rec.close()
+    assert len(files) == 1
+    return sent, files[0]
+
+
+def test_recording_read_back_with_rosbags_and_mcap(ros, tmp_path):
+    sent, path = _record_graph(ros, tmp_path / "flight.mcap")
+    # independent reader 1: rosbags (its own CDR decoder and .msg parser, from our schema text)
+    from rosbags.highlevel import AnyReader
+    got: dict[str, list] = {}
+    with AnyReader([path]) as r:
+        types = {c.topic: c.msgtype for c in r.connections}
+        for c, _, raw in r.messages():
+            got.setdefault(c.topic, []).append(r.deserialize(raw, c.msgtype))
+    assert types["/motor_health"] == "safemav_interfaces/msg/MotorHealth"
+    assert types["/reference"] == "trajectory_msgs/msg/MultiDOFJointTrajectory"
+    for topic, msgs in sent.items():
+        assert len(got.get(topic, [])) == len(msgs), topic
+        for a, b in zip(msgs, got[topic]):
+            _same(a, b, topic)
+    # independent reader 2: mcap + mcap_ros2; publish_time = header stamp, log_time = receive time
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    got2: dict[str, list] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary.statistics.chunk_count > 1
+        assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+        for _, ch, msg, dec in reader.iter_decoded_messages(log_time_order=False):
+            got2.setdefault(ch.topic, []).append((msg, dec))
+    for topic, msgs in sent.items():
+        assert len(got2[topic]) == len(msgs)
+        for a, (raw, dec) in zip(msgs, got2[topic]):
+            _same(a, dec, topic)
+            if hasattr(a, "header"):
+                st = a.header.stamp
+                assert raw.publish_time == st.sec * 10**9 + st.nanosec
+            else:
+                assert raw.publish_time == raw.log_time
+    imu = [m for m, _ in got2["/imu"]]
+    assert all(b.log_time >= a.log_time for a, b in zip(imu, imu[1:]))
+    # the latched topic's QoS was recorded for replay
+    ch = next(c for c in summary.channels.values() if c.topic == "/latched/info")
+    assert "durability: 1" in ch.metadata["offered_qos_profiles"]
+
+
+def test_topic_selection_and_exclusion(ros, tmp_path):
+    from std_msgs.msg import String
+    pub_node = ros.node("pubs")
+    pa = pub_node.create_publisher(String, "/a", 10)
+    pb = pub_node.create_publisher(String, "/b", 10)
+    pc = pub_node.create_publisher(String, "/c", 10)
+    rec = ros.add(RecorderNode(overrides={"path": str(tmp_path / "sel"), "topics": "/a, /b", "exclude": "/b",
+                                          "discovery_period_s": 0.1}, context=ros.context))
+    assert ros.spin_until(lambda: "/a" in rec.subs and pa.get_subscription_count() > 0, 10)
+    ros.spin_for(0.3)
+    for p in (pa, pb, pc):
+        p.publish(String(data="x"))
+    assert ros.spin_until(lambda: rec.counts().get("/a") == 1, 5)
+    files = rec.close()
+    assert files[0] == tmp_path / "sel" / "sel_0.mcap"  # rosbag2-style directory
+    assert set(rec.subs) == {"/a"} and rec.counts() == {"/a": 1}
+
+
+def test_replay_lockstep_reproduces_the_recording(ros, tmp_path):
+    sent, path = _record_graph(ros, tmp_path / "flight.mcap")
+    sink = ros.node("sink")
+    from rosgraph_msgs.msg import Clock
+    topics = ["/odometry", "/motor_health", "/reference", "/latched/info"]
+    got: dict[str, list] = {t: [] for t in topics}
+    clocks: list[int] = []
+    order: list[tuple[str, int]] = []
+    for t in topics:
+        cls = message_class("std_msgs/msg/String") if t == "/latched/info" else type(sent[t][0])
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL if t == "/latched/info"
+                         else DurabilityPolicy.VOLATILE)
+        sink.create_subscription(cls, t, lambda m, t=t: got[t].append(m), qos)
+    sink.create_subscription(Clock, "/clock", lambda m: clocks.append(m.clock.sec * 10**9 + m.clock.nanosec), 100)
+
+    def step(topic, log_ns, data):  # lockstep: let the subscriber take each message before the next
+        n = sum(len(v) for v in got.values()) + 1
+        order.append((topic, log_ns))
+        assert ros.spin_until(lambda: sum(len(v) for v in got.values()) >= n, 5)
+
+    res = replay(path, ros.context, topics=topics, lockstep=True, on_message=step, wait_for=topics)
+    assert res.published == {t: len(sent[t]) for t in topics}
+    for t in topics:
+        assert len(got[t]) == len(sent[t])
+        for a, b in zip(sent[t], got[t]):
+            _same(a, b, t)
+    # messages went out in log-time order and /clock followed them monotonically
+    assert all(b[1] >= a[1] for a, b in zip(order, order[1:]))
+    ros.spin_for(0.2)
+    assert clocks and all(b >= a for a, b in zip(clocks, clocks[1:]))
+    assert clocks[-1] == order[-1][1]
