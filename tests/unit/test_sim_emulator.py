@@ -1,0 +1,284 @@
+"""PixRacer emulator: frames, PX4 offboard rules, lockstep, pass-through, robustness, hover."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import socket
+import threading
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from safemav.common import quat  # noqa: E402
+from safemav.sim.core import Plant  # noqa: E402
+from safemav.sim.emulator import (EmulatorParams, Px4Emulator, enu_to_ned, q_enu_flu_to_ned_frd,  # noqa: E402
+                                  q_ned_frd_to_enu_flu, run_hover)
+from safemav.sim.px4 import MAIN_AUTO, MAIN_OFFBOARD, MAIN_POSCTL, SUB_LAND  # noqa: E402
+
+
+# ---------------------------------------------------------------- frames
+
+def test_frame_conversions():
+    # ENU/FLU identity = nose east: NED yaw +90 deg, level
+    q = q_enu_flu_to_ned_frd(np.array([0, 0, 0, 1.0]))
+    r, p, y = quat.to_euler(q)
+    assert abs(r) < 1e-12 and abs(p) < 1e-12 and y == pytest.approx(math.pi / 2)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        q = quat.normalize(rng.normal(size=4))
+        q_nf = q_enu_flu_to_ned_frd(q)
+        back = q_ned_frd_to_enu_flu(q_nf)
+        assert min(np.abs(back - q).max(), np.abs(back + q).max()) < 1e-12
+        # a body vector maps consistently: C_NF (FRD v) = NED (C_EF v)
+        v = rng.normal(size=3)
+        lhs = quat.to_matrix(q_nf) @ (v * [1, -1, -1])
+        rhs = enu_to_ned(quat.to_matrix(q) @ v)
+        np.testing.assert_allclose(lhs, rhs, atol=1e-12)
+    # positive ENU yaw (CCW from above) is negative NED yaw change
+    y1 = quat.to_euler(q_enu_flu_to_ned_frd(quat.from_yaw(0.3)))[2]
+    assert y1 == pytest.approx(math.pi / 2 - 0.3)
+
+
+# ---------------------------------------------------------------- a raw MAVLink client
+
+class Client:
+    """Minimal offboard computer: a UDP socket + pymavlink codec, with a receive thread."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.emu_addr = None
+        self.mav = mavlink.MAVLink(self, srcSystem=255, srcComponent=190)
+        self.rx = mavlink.MAVLink(None)
+        self.msgs: dict[str, list] = {}
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self.th = threading.Thread(target=self._loop, daemon=True)
+        self.th.start()
+
+    def write(self, buf):
+        if self.emu_addr:
+            self.sock.sendto(buf, self.emu_addr)
+
+    def _loop(self):
+        while not self.stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (socket.timeout, OSError):
+                continue
+            for m in self.rx.parse_buffer(data) or []:
+                with self.lock:
+                    self.msgs.setdefault(m.get_type(), []).append(m)
+
+    def last(self, typ):
+        with self.lock:
+            lst = self.msgs.get(typ)
+            return lst[-1] if lst else None
+
+    def wait(self, typ, pred=lambda m: True, timeout=10.0):
+        t0 = time.monotonic()
+        seen = 0
+        while time.monotonic() - t0 < timeout:
+            with self.lock:
+                lst = list(self.msgs.get(typ, []))
+            for m in lst[seen:]:
+                if pred(m):
+                    return m
+            seen = len(lst)
+            time.sleep(0.005)
+        raise AssertionError(f"no {typ} matching within {timeout}s")
+
+    def clear(self, typ):
+        with self.lock:
+            self.msgs.pop(typ, None)
+
+    def command(self, cmd, *p):
+        p = list(p) + [0.0] * (7 - len(p))
+        self.clear("COMMAND_ACK")
+        self.mav.command_long_send(1, 1, cmd, 0, *p)
+        return self.wait("COMMAND_ACK", lambda m: m.command == cmd)
+
+    def close(self):
+        self.stop.set()
+        self.th.join(2)
+        self.sock.close()
+
+
+class Streamer:
+    def __init__(self, client: Client, rate_hz=50.0, kind="attitude", thrust=0.0, motors=None):
+        self.c, self.dt, self.kind, self.thrust, self.motors = client, 1.0 / rate_hz, kind, thrust, motors
+        self.stop = threading.Event()
+        self.th = threading.Thread(target=self._loop, daemon=True)
+        self.n = 0
+
+    def _loop(self):
+        while not self.stop.is_set():
+            if self.kind == "attitude":
+                q = q_enu_flu_to_ned_frd(np.array([0, 0, 0, 1.0]))
+                self.c.mav.set_attitude_target_send(0, 1, 1, 0b00000111, [q[3], q[0], q[1], q[2]],
+                                                    0, 0, 0, self.thrust)
+            else:
+                ctl = list(self.motors) + [0.0, 0.0]
+                self.c.mav.set_actuator_control_target_send(0, 0, 1, 1, ctl)
+            self.n += 1
+            time.sleep(self.dt)
+
+    def __enter__(self):
+        self.th.start()
+        return self
+
+    def __exit__(self, *a):
+        self.stop.set()
+        self.th.join(2)
+
+
+@pytest.fixture
+def link():
+    client = Client()
+    plant = Plant()
+    ticks = []
+    emu = Px4Emulator(plant, EmulatorParams(max_speed_factor=4.0, lockstep_timeout_s=0.02),
+                      udp=("127.0.0.1", client.port), bind=("127.0.0.1", 0),
+                      on_tick=lambda info: ticks.append(info))
+    client.emu_addr = ("127.0.0.1", emu.port)
+    emu.start()
+    yield client, emu, ticks
+    emu.stop()
+    client.close()
+    assert emu._sock.fileno() == -1          # socket closed, no leak
+
+
+def test_heartbeat_identity_and_imu_frames(link):
+    client, emu, _ = link
+    hb = client.wait("HEARTBEAT")
+    assert hb.type == mavlink.MAV_TYPE_HEXAROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+    assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert (hb.custom_mode >> 16) & 0xFF == MAIN_POSCTL
+    imu = client.wait("HIGHRES_IMU")
+    assert imu.zacc == pytest.approx(-9.81, abs=0.5)        # FRD: resting specific force points up = -z
+    att = client.wait("ATTITUDE_QUATERNION")
+    assert [att.q1, att.q4] == pytest.approx([math.sqrt(0.5), math.sqrt(0.5)], abs=1e-3)
+    bat = client.wait("BATTERY_STATUS")
+    assert sum(v for v in bat.voltages if v != 65535) / 1000 == pytest.approx(emu.plant.battery().voltage_v, abs=0.3)
+    client.wait("SYS_STATUS")
+    # IMU at ~400 Hz of sim time
+    n0, t0 = len(client.msgs["HIGHRES_IMU"]), emu.t
+    time.sleep(0.5)
+    rate = (len(client.msgs["HIGHRES_IMU"]) - n0) / (emu.t - t0)
+    assert 330 < rate < 470
+
+
+def test_px4_offboard_rules_and_failsafe(link):
+    client, emu, ticks = link
+    client.wait("HEARTBEAT")
+    # OFFBOARD without a stream is refused
+    ack = client.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MAIN_OFFBOARD, 0)
+    assert ack.result == mavlink.MAV_RESULT_DENIED
+    # arming on the ground is allowed, disarming too
+    assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == mavlink.MAV_RESULT_ACCEPTED
+    with Streamer(client, 50.0, thrust=0.75):
+        time.sleep(0.3)
+        ack = client.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MAIN_OFFBOARD, 0)
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+        client.clear("HEARTBEAT")
+        client.wait("HEARTBEAT", lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+                    and (m.custom_mode >> 16) & 0xFF == MAIN_OFFBOARD)
+        client.wait("LOCAL_POSITION_NED", lambda m: m.z < -1.0, timeout=20)   # climbing (NED z up = -)
+        # in the air: disarm is refused
+        assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == mavlink.MAV_RESULT_DENIED
+        t_stop = emu.t
+    # stream stopped: within 0.5 s (+1 tick) leave OFFBOARD and land
+    client.wait("STATUSTEXT", lambda m: "offboard lost" in m.text, timeout=10)
+    hb = client.wait("HEARTBEAT", lambda m: (m.custom_mode >> 16) & 0xFF == MAIN_AUTO
+                     and (m.custom_mode >> 24) & 0xFF == SUB_LAND)
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    t_fs = next(i.t for i in ticks if i.mode == "LAND")
+    assert 0.45 <= t_fs - t_stop <= 0.62
+    assert emu.stats["lockstep_timeouts"] > 0
+    # lands and disarms by itself
+    client.clear("HEARTBEAT")
+    client.wait("HEARTBEAT", lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, timeout=30)
+    assert emu.plant.state.on_ground and not emu.plant.state.crashed
+
+
+def test_lockstep_advances_one_tick_per_setpoint(link):
+    client, emu, ticks = link
+    emu.p = dataclasses.replace(emu.p, lockstep_timeout_s=0.3)   # slower than the 25 ms stream period
+    client.wait("HEARTBEAT")
+    with Streamer(client, 40.0, thrust=0.0):
+        time.sleep(0.3)
+        assert client.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MAIN_OFFBOARD, 0).result == 0
+        assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
+        client.wait("HEARTBEAT", lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        time.sleep(0.2)
+        n0, k0, to0 = emu.stats["setpoints"], emu.stats["ticks"], emu.stats["lockstep_timeouts"]
+        time.sleep(1.5)
+        n1, k1, to1 = emu.stats["setpoints"], emu.stats["ticks"], emu.stats["lockstep_timeouts"]
+    assert n1 - n0 > 30
+    assert to1 == to0                                  # the stream kept up: no timeouts
+    assert abs((k1 - k0) - (n1 - n0)) <= 2             # one 10 ms tick per setpoint
+
+
+def test_actuator_passthrough_and_reversal(link):
+    client, emu, ticks = link
+    client.wait("HEARTBEAT")
+    motors = [0.3, -0.4, 0.3, 0.35, 0.3, 0.2]
+    with Streamer(client, 50.0, kind="actuator", motors=motors):
+        time.sleep(0.3)
+        assert client.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MAIN_OFFBOARD, 0).result == 0
+        assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
+        time.sleep(1.0)
+        info = ticks[-1]
+    np.testing.assert_allclose(info.motor_cmd, motors)
+    assert info.truth.omega[1] < -100 and info.truth.f[1] < 0     # reversed motor
+    assert np.all(info.truth.omega[[0, 2, 3, 4, 5]] > 100)
+
+
+def test_garbage_is_counted_and_ignored(link):
+    client, emu, _ = link
+    client.wait("HEARTBEAT")
+    rng = np.random.default_rng(0)
+    for k in range(60):
+        blob = rng.integers(0, 256, size=int(rng.integers(1, 300)), dtype=np.uint8).tobytes()
+        if k % 3 == 0:
+            blob = b"\xfd" + blob                        # looks like a MAVLink 2 start
+        client.sock.sendto(blob, client.emu_addr)
+    # a well-formed message inside a datagram with a corrupted one
+    time.sleep(0.3)
+    assert emu.stats["garbage"] >= 30
+    assert emu._thread is not None and emu._thread.is_alive()
+    assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    sys_status = client.wait("SYS_STATUS", lambda m: m.errors_comm >= 30)
+    assert sys_status.errors_comm >= 30
+
+
+def test_unsupported_command_and_wrong_target():
+    plant = Plant()
+    emu = Px4Emulator(plant, udp=None, bind=None)
+    tx = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    buf = tx.command_long_encode(7, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(tx)
+    emu.handle_datagram(buf)
+    assert not emu.fcu.armed                               # addressed to system 7
+    buf = tx.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(tx)
+    emu.handle_datagram(buf)
+    assert emu.fcu.armed
+    # NaN attitude setpoint rejected
+    buf = tx.set_attitude_target_encode(0, 1, 1, 7, [float("nan"), 0, 0, 0], 0, 0, 0, 0.5).pack(tx)
+    emu.handle_datagram(buf)
+    assert emu.stats["rejected"] == 1 and emu.stats["setpoints"] == 0
+
+
+def test_hover_holds_position_for_20s():
+    m = run_hover(20.0, seed=0)
+    assert not m["crashed"]
+    assert m["hover_rmse_m"] < 0.05, m
+    assert m["max_err_m"] < 0.15, m
+    assert m["real_time_factor"] > 1.0
