@@ -306,3 +306,45 @@ def test_body_output_transforms_and_covariances_match_numerical_jacobians():
             Jt0[0:3, i] = (o1[5] - o2[5]) / (2 * eps)
             Jt0[3:6, i] = (o1[7] - o2[7]) / (2 * eps)
         assert np.allclose(out0[9], Jt0 @ P @ Jt0.T, atol=1e-9)
+
+
+def test_imu_clock_reset_restarts_the_time_base_and_keeps_calibration():
+    fl = sd.make_flight(6.0, P0, seed=2, r_SV=[0.02, 0.0, -0.01])
+    f = Eskf(P0)
+    sd.run_filter(f, fl)
+    before = f.output(f.time_s)
+    n = P0.imu.clock_reset_after
+    # a single stale sample is only rejected; a run of them (sensor rebooted) restarts
+    assert not f.propagate(0.0, fl.acc[0], fl.gyro[0])
+    assert f.initialised and f.counters["clock_resets"] == 0
+    for k in range(1, n - 1):
+        assert not f.propagate(k * 0.0025, fl.acc[k], fl.gyro[k])
+    assert f.propagate((n - 1) * 0.0025, fl.acc[n - 1], fl.gyro[n - 1])   # n-th in a row: restart
+    assert f.counters["clock_resets"] == 1 and f.counters["imu_rejected"] == n - 1
+    assert not f.initialised and f.output(n * 0.0025).status == "init"
+    # the restarted filter re-initialises from poses and kept the learnt S_r_V
+    fl2 = sd.make_flight(1.0, P0, seed=3, r_SV=[0.02, 0.0, -0.01])
+    at_init = None
+    for kind, i in fl2.events():
+        if kind == 0 and fl2.t_imu[i] > n * 0.0025:
+            f.propagate(fl2.t_imu[i], fl2.acc[i], fl2.gyro[i])
+        elif kind == 1 and fl2.t_pose[i] > n * 0.0025:
+            f.update_pose(fl2.t_pose[i], fl2.r_WV[i], fl2.q_WV[i])
+            if f.initialised and at_init is None:
+                at_init = f.output(f.time_s)
+    assert np.array_equal(at_init.r_SV, before.r_SV) and np.array_equal(at_init.b_g, before.b_g)
+    assert np.allclose(at_init.P[15:21, 15:21], before.P[15:21, 15:21], rtol=1e-12, atol=0)
+    assert f.output(f.time_s).status == "ok" and f.counters["reinit"] == 0
+
+
+def test_imu_gaps_are_counted_and_far_future_poses_rejected_before_init():
+    f = Eskf(P0)
+    f.propagate(0.0, [0, 0, 9.81], [0, 0, 0])
+    assert f.update_pose(1.0, [0, 0, 1], [0, 0, 0, 1]).reason == "future"
+    assert f.propagate(0.0025, [0, 0, 9.81], [0, 0, 0])
+    f.update_pose(0.0, [0, 0, 1], [0, 0, 0, 1])
+    f.update_pose(0.0025, [0, 0, 1], [0, 0, 0, 1])
+    assert f.initialised
+    assert f.propagate(0.2, [0, 0, 9.81], [0, 0, 0]) and f.counters["imu_gaps"] == 1
+    e = f.output(0.2)
+    assert np.isfinite(e.P).all() and np.linalg.norm(e.r_WB - [0, 0, 1 - 0.05]) < 1e-2

@@ -24,6 +24,11 @@ Time handling policy
 * A pose stamped before the oldest buffered state is dropped and counted (``late``).
 * A pose stamped up to ``pose.max_future_s`` after the newest IMU sample is held and fused when
   the IMU reaches its stamp (``UpdateResult.reason == "deferred"``); further ahead it is rejected.
+* ``imu.clock_reset_after`` consecutive IMU stamps more than ``imu.clock_reset_jump_s`` before the
+  newest one (sensor clock reset) restart the time base: history dropped, status "init", biases
+  and calibration states kept.
+* Cost: an on-time pose costs one update; a pose d seconds late re-propagates d * rate IMU steps
+  and re-applies the poses of those d seconds (~1 ms for d = buffer_s = 0.25 s here).
 
 Initialisation and recovery
 ---------------------------
@@ -131,7 +136,7 @@ class Eskf:
     """IMU + pose error-state EKF; see the module docstring for the time and status policies."""
 
     COUNTER_KEYS = ("imu_rejected", "pose_rejected", "outliers", "late", "future", "deferred",
-                    "replayed", "reinit", "imu_gaps", "numerical")
+                    "replayed", "reinit", "imu_gaps", "numerical", "clock_resets")
 
     def __init__(self, params: EstimationParams | None = None):
         self.params = p = params if params is not None else EstimationParams()
@@ -152,6 +157,7 @@ class Eskf:
         self._keep = None         # (x, P) kept for re-initialisation
         self._t_pose = -math.inf  # stamp of the newest accepted pose
         self._consec_outliers = 0
+        self._backwards = 0       # consecutive IMU stamps far in the past (clock reset detection)
         self._nis = np.zeros(1)
         self.counters = dict.fromkeys(self.COUNTER_KEYS, 0)
         e = p.extrinsics
@@ -183,10 +189,22 @@ class Eskf:
         a = _vec(acc_S, 3)
         w = _vec(gyro_S, 3)
         n, N = self._n, self._N
-        if (t is None or a is None or w is None or a @ a > self._acc_max2 or w @ w > self._gyro_max2
-                or (n and t <= self._T[(n - 1) % N])):
+        if t is None or a is None or w is None or a @ a > self._acc_max2 or w @ w > self._gyro_max2:
             self.counters["imu_rejected"] += 1
             return False
+        if n and t <= self._T[(n - 1) % N]:
+            self.counters["imu_rejected"] += 1
+            ip = self.params.imu
+            if t < self._T[(n - 1) % N] - ip.clock_reset_jump_s:
+                self._backwards += 1
+                if self._backwards >= ip.clock_reset_after:
+                    self._reset_time_base()
+                    self.counters["imu_rejected"] -= 1
+                    return self.propagate(t, a, w)
+            else:
+                self._backwards = 0
+            return False
+        self._backwards = 0
         s = n % N
         self._T[s] = t
         self._A[s] = a
@@ -228,6 +246,9 @@ class Eskf:
         zq = zq / qn
         if self._n == 0:
             return UpdateResult(False, "no_imu", math.nan)
+        if t > self._T[(self._n - 1) % self._N] + pp.max_future_s:
+            self.counters["future"] += 1
+            return UpdateResult(False, "future", math.nan)
         if self._k0 is not None and t - self._t_pose > self.params.timeouts.lost_s:
             self._start_reinit()
         if self._k0 is None:
@@ -236,9 +257,6 @@ class Eskf:
         t_new = self._T[(self._n - 1) % self._N]
         m = _Meas(t, zr, zq)
         if t > t_new + _EPS_T:
-            if t - t_new > pp.max_future_s:
-                self.counters["future"] += 1
-                return UpdateResult(False, "future", math.nan)
             i = bisect.bisect_right([x.t for x in self._pending], t)
             self._pending.insert(i, m)
             self.counters["deferred"] += 1
@@ -322,7 +340,12 @@ class Eskf:
     def _apply(self, m: _Meas, s: int):
         """Gate and fuse m into slot s.  Rejected poses stay in the window and are gated again on
         every replay, so the state only depends on the stamps, not on the delivery order."""
-        res = K.update(self._X, self._P, s, m.zr, m.zq, self._prm, self.params.pose.chi2_gate, self._nis)
+        try:
+            res = K.update(self._X, self._P, s, m.zr, m.zq, self._prm, self.params.pose.chi2_gate,
+                           self._nis)
+        except Exception:  # noqa: BLE001 - e.g. a singular innovation matrix: never kill the node
+            res = -1
+            self._nis[0] = math.nan
         if m.new:
             m.result = (res, float(self._nis[0]))
         elif res == 1 and m.t > self._t_pose:
@@ -375,6 +398,18 @@ class Eskf:
                     self._apply(m, sc)
             if cur != sk:
                 K.step(X, P, cur, sk, ac, wc, A[sk], W[sk], t1 - tc, prm)
+
+    def _reset_time_base(self):
+        """The IMU clock jumped back: forget the history, keep biases and calibration."""
+        if self._k0 is not None:
+            self._start_reinit()
+            self.counters["reinit"] -= 1
+        self._n = 0
+        self._first = None
+        self._meas, self._meas_t, self._pending = [], [], []
+        self._t_pose = -math.inf
+        self._backwards = 0
+        self.counters["clock_resets"] += 1
 
     def _start_reinit(self):
         s = (self._n - 1) % self._N

@@ -32,6 +32,11 @@ class ImuParams:
                             doc="samples beyond this norm are rejected (+-2000 deg/s range)")
     max_gap_s: float = param(0.05, gt=0, hi=10, unit="s", assumed=True,
                              doc="an IMU gap longer than this is counted (still integrated in one step)")
+    clock_reset_jump_s: float = param(1.0, gt=0, unit="s", assumed=True,
+                                      doc="a stamp this far before the newest one counts as a clock reset")
+    clock_reset_after: int = param(20, lo=1, hi=100000, assumed=True,
+                                   doc="this many consecutive clock-reset samples restart the time base"
+                                       " (biases and calibration are kept)")
 
 
 @dataclass(frozen=True)
