@@ -79,6 +79,11 @@ def open_connection(url: str, source_system: int, source_component: int):
     else:
         conn = mavutil.mavlink_connection(device, source_system=source_system,
                                           source_component=source_component)
+    if isinstance(conn, _Udp):
+        try:   # room for bursts while the receive thread is descheduled (400 Hz IMU + everything else)
+            conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        except OSError:
+            pass
     conn.mav.robust_parsing = True
     return conn
 

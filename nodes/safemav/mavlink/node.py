@@ -45,6 +45,7 @@ import queue
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import QuaternionStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
@@ -56,7 +57,7 @@ from std_srvs.srv import SetBool
 
 from safemav.common import topics
 from safemav.common.rosnode import (ERROR, OK, QOS_LATCHED, QOS_STREAM, WARN, SafemavNode, run_node,
-                                    stamp_to_s)
+                                    stamp_to_s, s_to_stamp)
 
 from . import core as C
 from .link import MavLink, mavlink
@@ -117,7 +118,7 @@ class MavlinkNode(SafemavNode):
                             reconnect_period_s=p.reconnect_period_s, link_timeout_s=p.heartbeat_timeout_s)
         self.link.start()
         if not self.link.is_open:
-            self.diag.event(ERROR, f"cannot open {p.url}: {self.link.last_open_error}; retrying")
+            self._event(ERROR, f"cannot open {p.url}: {self.link.last_open_error}; retrying")
         self.diag.set("url", p.url)
         self.diag.set("output_mode", p.output_mode)
         self.diag.status(WARN, "waiting for FCU heartbeat")
@@ -172,10 +173,10 @@ class MavlinkNode(SafemavNode):
         mode = C.px4_mode_name(cm)
         changed = armed != self.armed or cm != self.custom_mode
         if changed and tr is None:
-            self.diag.event(OK, f"FCU {'armed' if armed else 'disarmed'}, mode {mode}")
+            self._event(OK, f"FCU {'armed' if armed else 'disarmed'}, mode {mode}")
         self.armed, self.custom_mode, self.mode = armed, cm, mode
         if tr is not None:
-            self.diag.event(OK, f"FCU link {tr} (mode {mode}, {'armed' if armed else 'disarmed'})")
+            self._event(OK, f"FCU link {tr} (mode {mode}, {'armed' if armed else 'disarmed'})")
         if tr is not None or changed:
             self._update_status()
             self._publish_state()
@@ -188,7 +189,10 @@ class MavlinkNode(SafemavNode):
             return
         self.imu_rate.update(msg.time_usec * 1e-6)
         m = Imu()
-        m.header.stamp = rx_time.to_msg()
+        if getattr(self, "_fcu_clock", None) is None:
+            from .clock import FcuClock
+            self._fcu_clock = FcuClock(self.p.imu_stamp)
+        m.header.stamp = s_to_stamp(self._fcu_clock.stamp(msg.time_usec * 1e-6, rx_time.nanoseconds * 1e-9))
         m.header.frame_id = self.p.imu_frame_id
         n = self.p.imu_noise
         att = self._attitude
@@ -283,9 +287,12 @@ class MavlinkNode(SafemavNode):
     }
 
     # ================================================================== setpoints out
-    def _stamp_of(self, header, now_s: float) -> float:
-        s = stamp_to_s(header.stamp)
-        return now_s if s == 0.0 else s
+    def _stamp_of(self, header, now_s: float) -> tuple[float, int]:
+        """(stamp in s, stamp in integer µs); an unset stamp means now."""
+        st = header.stamp
+        if st.sec == 0 and st.nanosec == 0:
+            return now_s, int(now_s * 1e6)
+        return stamp_to_s(st), int(st.sec) * 1_000_000 + int(st.nanosec) // 1000
 
     def _on_attitude_setpoint(self, msg: AttitudeThrust) -> None:
         try:
@@ -299,8 +306,10 @@ class MavlinkNode(SafemavNode):
                 self.diag.count("rejected_setpoints")
                 return
             now = self.now_s()
-            payload = ("attitude", C.px4_q_from_enu_flu(q), C.flu_to_frd(w), float(msg.thrust_n), bool(msg.use_rates))
-            self._offer(payload, self._stamp_of(msg.header, now), now)
+            stamp, stamp_us = self._stamp_of(msg.header, now)
+            payload = ("attitude", stamp_us, C.px4_q_from_enu_flu(q), C.flu_to_frd(w), float(msg.thrust_n),
+                       bool(msg.use_rates))
+            self._offer(payload, stamp, now)
         except Exception as e:
             self.diag.count("handler_errors")
             self._throttled_event(WARN, f"attitude setpoint: {type(e).__name__}: {e}", log_only=True)
@@ -315,7 +324,8 @@ class MavlinkNode(SafemavNode):
                 self.diag.count("rejected_setpoints")
                 return
             now = self.now_s()
-            self._offer(("motors", f), self._stamp_of(msg.header, now), now)
+            stamp, stamp_us = self._stamp_of(msg.header, now)
+            self._offer(("motors", stamp_us, f), stamp, now)
         except Exception as e:
             self.diag.count("handler_errors")
             self._throttled_event(WARN, f"motor commands: {type(e).__name__}: {e}", log_only=True)
@@ -326,7 +336,7 @@ class MavlinkNode(SafemavNode):
             self._stale += 1
             self.diag.count(f"setpoints_{verdict}")
             return
-        self._send_setpoint(payload, stamp, now)
+        self._send_setpoint(payload, now)
 
     def _keepalive(self) -> None:
         try:
@@ -335,7 +345,7 @@ class MavlinkNode(SafemavNode):
             if tr == "stopped":
                 self._stale += 1
                 self.diag.count("streaming_stops")
-                self.diag.event(WARN, f"no fresh setpoint for {self.p.max_command_age_s} s: streaming stopped, "
+                self._event(WARN, f"no fresh setpoint for {self.p.max_command_age_s} s: streaming stopped, "
                                       "PX4 offboard-loss failsafe takes over")
                 self._update_status()
                 self._publish_state()
@@ -343,18 +353,18 @@ class MavlinkNode(SafemavNode):
                 return
             if now - self._t_last_setpoint_tx < 0.9 / self.p.stream_rate_hz:
                 return   # a fresh one just went out
-            self._send_setpoint(payload, self.gate.stamp, now)
+            self._send_setpoint(payload, now)
             self.diag.count("setpoints_repeated")
         except Exception as e:
             self.diag.count("handler_errors")
             self._throttled_event(WARN, f"keepalive: {type(e).__name__}: {e}", log_only=True)
 
-    def _send_setpoint(self, payload, stamp: float, now: float) -> None:
+    def _send_setpoint(self, payload, now: float) -> None:
         p = self.p
         v, measured = self.voltage.get(time.monotonic())
-        t_us = int(round(stamp * 1e6)) & 0xFFFFFFFFFFFFFFFF
+        t_us = payload[1] & 0xFFFFFFFFFFFFFFFF
         if payload[0] == "attitude":
-            _, q_px4, w_frd, thrust_n, use_rates = payload
+            _, _, q_px4, w_frd, thrust_n, use_rates = payload
             c, sat = C.collective_thrust_command(thrust_n, v, p.vehicle)
             if sat:
                 self.diag.count("thrust_saturated")
@@ -364,7 +374,7 @@ class MavlinkNode(SafemavNode):
                                 float(w_frd[2]), c)
             self.diag.set("thrust_normalized", f"{c:.4f}")
         else:
-            out = C.motor_controls(payload[1], v, p.vehicle.propulsion, p.motor_to_output)
+            out = C.motor_controls(payload[2], v, p.vehicle.propulsion, p.motor_to_output)
             if out.saturated.any():
                 self.diag.count("motor_saturated")
             if out.reverse_blocked.any():
@@ -426,7 +436,7 @@ class MavlinkNode(SafemavNode):
             resp.success, resp.message = bool(ok), f"{'arm' if req.arm else 'disarm'}: {text}"
         except Exception as e:
             resp.success, resp.message = False, f"{type(e).__name__}: {e}"
-        self.diag.event(OK if resp.success else WARN, f"arm request ({req.arm}): {resp.message}")
+        self._event(OK if resp.success else WARN, f"arm request ({req.arm}): {resp.message}")
         return resp
 
     async def _srv_offboard(self, req, resp):
@@ -438,7 +448,7 @@ class MavlinkNode(SafemavNode):
             resp.success, resp.message = bool(ok), text
         except Exception as e:
             resp.success, resp.message = False, f"{type(e).__name__}: {e}"
-        self.diag.event(OK if resp.success else WARN, f"offboard request ({req.data}): {resp.message}")
+        self._event(OK if resp.success else WARN, f"offboard request ({req.data}): {resp.message}")
         return resp
 
     # ================================================================== periodic
@@ -454,7 +464,7 @@ class MavlinkNode(SafemavNode):
                     self._finish(pc.command, False, f"no COMMAND_ACK after {pc.attempts} attempts")
             tr = self.monitor.poll(t)
             if tr is not None:
-                self.diag.event(ERROR, f"FCU link lost: no heartbeat for {self.p.heartbeat_timeout_s} s; "
+                self._event(ERROR, f"FCU link lost: no heartbeat for {self.p.heartbeat_timeout_s} s; "
                                        "reconnecting")
                 self.link.request_reconnect()
                 for cmd in list(self._futures):
@@ -519,6 +529,21 @@ class MavlinkNode(SafemavNode):
             self.diag.count("handler_errors")
             self._throttled_event(WARN, f"state: {type(e).__name__}: {e}", log_only=True)
 
+    def _event(self, level, text: str) -> None:
+        """Like ``Diagnostics.event``, with one logger call site per severity: rclpy 7.1.6 raises
+        "Logger severity cannot be changed between calls" when one call site logs at two levels."""
+        if level == OK:
+            self.get_logger().info(text)
+        elif level == WARN:
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().error(text)
+        self.diag.count("events")
+        st = DiagnosticStatus(level=level, name=f"{self.get_name()}/event", message=text, hardware_id="safemav")
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.diag.pub.publish(arr)
+
     def _throttled_event(self, level, text: str, log_only: bool = False) -> None:
         t = time.monotonic()
         t0, n = self._event_budget
@@ -532,7 +557,7 @@ class MavlinkNode(SafemavNode):
         if log_only:
             self.get_logger().warning(text)
         else:
-            self.diag.event(level, text)
+            self._event(level, text)
 
     def close(self) -> None:
         link = getattr(self, "link", None)
