@@ -154,6 +154,10 @@ def test_update_is_the_kalman_update_and_keeps_covariance_spd():
     assert np.allclose(PP[0], (np.eye(K.NE) - Kg @ H) @ P, atol=1e-10)
     assert np.allclose(boxminus(X[0], x), Kg @ y, atol=1e-9)
     assert np.all(np.linalg.eigvalsh(PP[0]) > 0)
+    # q and -q are the same measurement
+    X3, P3 = x[None].copy(), P[None].copy()
+    assert K.update(X3, P3, 0, zr, -zq, prm, 1e9, out) == 1
+    assert np.allclose(X3, X, atol=1e-12) and np.allclose(P3, PP, atol=1e-12)
     # gate: a small gate rejects and leaves the state untouched
     X2, P2 = x[None].copy(), P[None].copy()
     assert K.update(X2, P2, 0, zr + 1.0, zq, prm, 22.46, out) == 0
@@ -245,6 +249,16 @@ def test_bad_inputs_are_rejected_without_touching_the_state():
     assert np.array_equal(before.r_WB, after.r_WB) and np.array_equal(before.P, after.P)
     # and it keeps working
     assert f.propagate(t + 0.0025, fl.acc[-1], fl.gyro[-1])
+
+
+def test_warmup_and_reset():
+    from safemav.estimation import warmup
+    warmup()
+    f, _ = _started_filter()
+    assert f.initialised
+    f.reset()
+    assert not f.initialised and f.time_s != f.time_s and f.output(0.0).status == "init"
+    assert all(v == 0 for v in f.counters.values())
 
 
 def test_status_before_initialisation_and_without_imu():

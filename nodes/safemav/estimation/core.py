@@ -168,6 +168,10 @@ class Eskf:
         self._gyro_max2 = p.imu.gyro_max ** 2
         self._gyro_var = p.imu.gyro_noise_density ** 2 * p.imu.rate_hz   # one sample's variance
 
+    def reset(self) -> None:
+        """Forget everything (state, history, counters); same parameters."""
+        self.__init__(self.params)
+
     # ------------------------------------------------------------------ properties
     @property
     def initialised(self) -> bool:
@@ -491,3 +495,15 @@ class Eskf:
         self._meas, self._meas_t, self._pending = [], [], []
         self._replay(j, n - 1)
         return UpdateResult(True, "init", math.nan)
+
+
+def warmup() -> None:
+    """Load (or JIT-compile, ~4 s CPU the first time) the numba kernels; call once at node start so
+    the first IMU callback is not delayed."""
+    f = Eskf()
+    for k in range(3):
+        t = 0.0025 * k
+        f.propagate(t, [0.0, 0.0, 9.81], [0.0, 0.0, 0.0])
+        f.update_pose(t, [0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0])
+    f.update_pose(0.001, [0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0])
+    f.output(0.005)
