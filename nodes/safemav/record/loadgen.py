@@ -157,11 +157,13 @@ def publish_schedule(rates: dict[str, float], duration_s: float) -> list[tuple[f
 
 def run(scale: float = 2.0, duration_s: float = 5.0, topics: list[str] | None = None,
         wait_subscribers_s: float = 20.0, context=None, progress: dict | None = None,
-        stop=None) -> dict:
+        stop=None, distinct: int = 0) -> dict:
     """Publish the graph's traffic (rates × scale) in real time; returns counts and timing.
 
     ``progress`` (a dict) is updated in place with the per-topic counts while publishing and gets
     ``"started"`` = True once publishing begins; ``stop()`` ends the run early when it returns True.
+    ``distinct`` > 0 cycles through that many different messages per topic (cheap set-up for long
+    high-rate runs); 0 makes every message distinct (message k = ``make_message(topic, k)``).
     """
     import time
 
@@ -180,7 +182,11 @@ def run(scale: float = 2.0, duration_s: float = 5.0, topics: list[str] | None = 
     rates = {t: GRAPH[t][1] * scale for t in sel}
     # pre-serialise outside the timed loop (publishing raw bytes is what the real nodes' cost is near)
     sched = publish_schedule(rates, duration_s)
-    payload = {(t, k): serialize_message(make_message(t, k)) for _, t, k in sched}
+    key = (lambda k: k % distinct) if distinct > 0 else (lambda k: k)
+    payload = {}
+    for _, t, k in sched:
+        if (t, key(k)) not in payload:
+            payload[(t, key(k))] = serialize_message(make_message(t, key(k)))
     end = time.monotonic() + wait_subscribers_s
     while time.monotonic() < end and not all(p.get_subscription_count() > 0 for p in pubs.values()):
         time.sleep(0.05)
@@ -200,7 +206,7 @@ def run(scale: float = 2.0, duration_s: float = 5.0, topics: list[str] | None = 
             lag_max = max(lag_max, now - t_rel)
         if stop is not None and stop():
             break
-        pubs[topic].publish(payload[(topic, k)])
+        pubs[topic].publish(payload[(topic, key(k))])
         counts[topic] += 1
     counts = {t: counts[t] for t in sel}
     elapsed = time.monotonic() - t0
@@ -220,8 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scale", type=float, default=2.0)
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--topics", default="", help="comma separated (default: the whole graph)")
+    ap.add_argument("--distinct", type=int, default=0, help="distinct messages per topic (0 = all)")
     a = ap.parse_args(argv)
-    res = run(a.scale, a.duration, [t for t in a.topics.split(",") if t] or None)
+    res = run(a.scale, a.duration, [t for t in a.topics.split(",") if t] or None, distinct=a.distinct)
     print(json.dumps(res), flush=True)
     return 0
 

@@ -133,11 +133,26 @@ class RecorderNode(SafemavNode):
         bag = self.bag
         stamp = S.header_stamp_ns
 
+        batch = self.p.drain_batch
+        holder: list = []
+
         def on_message(data: bytes, topic=topic):
             try:
                 log_ns = clock.now().nanoseconds
                 pub_ns = stamp(data) if stamped else None
                 bag.write(topic, data, log_ns, pub_ns or None)
+                # take what else is queued on this subscription now: one executor round trip per
+                # burst instead of per message (the executor's per-message overhead dominates)
+                if batch and holder:
+                    sub = holder[0]
+                    with sub.handle:
+                        for _ in range(batch):
+                            got = sub.handle.take_message(cls, True)
+                            if got is None:
+                                break
+                            data = got[0]
+                            bag.write(topic, data, clock.now().nanoseconds,
+                                      (stamp(data) if stamped else None) or None)
             except Exception as e:  # a bad message or a full disk must not kill the node
                 self.diag.count("write_errors")
                 if self.diag.counters["write_errors"] == 1:
@@ -145,6 +160,7 @@ class RecorderNode(SafemavNode):
                     self.diag.status(ERROR, f"write failed: {e!r}")
 
         self.subs[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
+        holder.append(self.subs[topic])
         self.get_logger().info(f"recording {topic} [{type_name}]")
 
     # ------------------------------------------------------------------ periodic

@@ -33,4 +33,6 @@ class RecorderParams:
     split_bytes: int = param(0, lo=0, unit="B", doc="start a new file beyond this size (0 = never)")
     split_duration_s: float = param(0.0, lo=0, unit="s", doc="start a new file after this long (0 = never)")
     queue_depth: int = param(2000, lo=1, hi=1000000, doc="subscription queue depth (absorbs writer stalls)")
+    drain_batch: int = param(256, lo=0, hi=100000, doc="after a callback, take up to this many more queued "
+                                                       "messages of the same topic directly (0 = one per callback)")
     fsync: bool = param(False, doc="fsync after every chunk (survives power loss, not just a process kill)")
