@@ -247,3 +247,15 @@ def test_rate_estimator():
     assert r.rate_hz == pytest.approx(400.0)
     r.update(100.0)   # gap: restart
     assert r.rate_hz == 0.0
+
+
+def test_px4_hexa_x_order_matches_geometry_and_spin():
+    # PX4 Hexa-X (airframe reference): motor n at this angle clockwise from the nose (FRD), spin
+    px4_angle_cw = {1: 90, 2: 270, 3: 330, 4: 150, 5: 30, 6: 210}
+    px4_cw = {1: True, 2: False, 3: True, 4: False, 5: False, 6: True}
+    from safemav.common.vehicle import motor_angles_rad, spin_signs
+    for i, (a, s) in enumerate(zip(np.degrees(motor_angles_rad()), spin_signs())):
+        n = C.PX4_HEXA_X_ORDER[i] + 1
+        assert (a + px4_angle_cw[n]) % 360 == pytest.approx(0.0)      # CCW a == CW -a: same place
+        # +Mz (reaction torque CCW seen from above) comes from a propeller spinning CW
+        assert px4_cw[n] == (s > 0)

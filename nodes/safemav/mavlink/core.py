@@ -54,6 +54,11 @@ MAV_RESULT_IN_PROGRESS = 5
 ATT_IGNORE_ROLL_RATE, ATT_IGNORE_PITCH_RATE, ATT_IGNORE_YAW_RATE = 1, 2, 4
 ATT_IGNORE_THRUST, ATT_IGNORE_ATTITUDE = 64, 128
 
+# safemav motor i (Fig 4.3: 30° + 60°(i-1) CCW from x) on a frame wired as PX4's Hexa-X (motor 1 right
+# CW, 2 left CCW, 3 front-left CW, 4 rear-right CCW, 5 front-right CCW, 6 rear-left CW): 0-based outputs.
+# Spin directions agree: safemav odd motors (+Mz) land on PX4 CW motors.
+PX4_HEXA_X_ORDER = (2, 1, 5, 3, 0, 4)
+
 UINT16_MAX = 65535
 INT16_MAX = 32767
 
@@ -99,9 +104,10 @@ class MavlinkParams:
                                      doc="a setpoint older than this is never sent; streaming stops")
     max_future_stamp_s: float = param(0.05, lo=0, hi=1.0, unit="s",
                                       doc="setpoints stamped further in the future are rejected")
-    motor_to_output: tuple[int, ...] = param([2, 1, 5, 3, 0, 4], length=6, lo=0, hi=7,
-                                             doc="PX4 control index (0-based) of safemav motor i; default "
-                                                 "= PX4 Hexa-X (motor 1 right, 2 left, 3 front-left, ...)")
+    motor_to_output: tuple[int, ...] = param([0, 1, 2, 3, 4, 5], length=6, lo=0, hi=7,
+                                             doc="PX4 control index (0-based) that drives safemav motor i. "
+                                                 "Default: a pass-through mixer wired in safemav order (as "
+                                                 "the emulator); ESCs wired as PX4 Hexa-X: PX4_HEXA_X_ORDER")
     nominal_voltage_v: float = param(15.2, gt=0, hi=60, unit="V",
                                      doc="used by the thrust models until a battery voltage is measured")
     voltage_min_v: float = param(6.0, gt=0, unit="V", doc="readings below are implausible and rejected")
