@@ -246,7 +246,9 @@ class Px4Emulator:
                 factor = 1.0 if self.p.realtime else self.p.max_speed_factor
                 if factor > 0:
                     ahead = (self.plant.t - sim0) / factor - (time.monotonic() - wall0)
-                    if ahead > 0:
+                    if ahead < -0.1:      # fell behind (slow host): do not burst to catch up
+                        wall0, sim0 = time.monotonic(), self.plant.t
+                    elif ahead > 0:
                         self.poll(timeout=min(ahead, 0.1))
                         self._heartbeat_wall()
                         continue
