@@ -26,7 +26,7 @@ def _stats(ns) -> dict:
             "max_ms": float(a.max()), "n": int(a.size)}
 
 
-def _run(fl, p, latency_s: float):
+def _run(fl, p, latency_s: float):  # noqa: ARG001 - latency is in fl; kept for the call sites
     f = Eskf(p)
     t_prop, t_upd, t_out = [], [], []
     ns = time.perf_counter_ns
@@ -152,6 +152,9 @@ def bench(name: str = "estimation", quick: bool = False) -> dict:
     f, t_prop, t_upd, t_out = _run(fl, p, 0.0)
     fl_late = make_flight(duration, p, seed=1, latency_s=0.03)
     _, _, t_late, _ = _run(fl_late, p, 0.03)
+    worst = 0.95 * p.pose.buffer_s                        # near the oldest replayable stamp
+    fl_worst = make_flight(min(duration, 5.0), p, seed=1, latency_s=worst)
+    _, _, t_worst, _ = _run(fl_worst, p, worst)
     bp, bu = _baseline(fl, f, 1600 if quick else 4000)
     prop, upd = _stats(t_prop[10:]), _stats(t_upd[2:])
     base_p, base_u = _stats(bp), _stats(bu)
@@ -161,6 +164,7 @@ def bench(name: str = "estimation", quick: bool = False) -> dict:
         "propagate": prop,
         "update": upd,
         "update_delayed_30ms": _stats(t_late[2:]),
+        f"update_delayed_{round(worst * 1000)}ms": _stats(t_worst[2:]),
         "output": _stats(t_out),
         "baseline_numpy_propagate": base_p,
         "baseline_numpy_update": base_u,

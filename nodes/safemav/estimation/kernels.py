@@ -8,6 +8,15 @@ Orientation errors are right (local) perturbations, q = q_bar ⊗ Exp(dtheta), i
 ``safemav.common.quat``; bias errors are b = b_bar + db.
 
 All kernels read their inputs into locals before writing, so input and output slots may alias.
+
+Notes against the thesis text (2.4.1):
+* eq 2.20b writes C_WB; the IMU state is of S, so C_WS is meant (and used).
+* eq 2.20c has +db_omega; with b = b_bar + db and w = w~ - b the error rate is -db_omega (used here;
+  checked against numerical differentiation in the tests).
+* eq 2.25b/2.26b use 2 [dq]_1:3; Log(dq) is used (identical to first order, exact for large errors).
+* Update step 5 uses the Joseph form (I-KH) P (I-KH)' + K R K' (same value, stays SPD).
+* Q_c of eq 2.21 is discretised as the integrated white noise of a constant-acceleration model
+  (dt^3/3, dt^2/2, dt blocks) and the exact bounded-random-walk variance tau/2 (1 - e^(-2 dt/tau)).
 """
 from __future__ import annotations
 
