@@ -125,6 +125,9 @@ def test_topic_selection_and_exclusion(ros, tmp_path):
 
 def test_replay_lockstep_reproduces_the_recording(ros, tmp_path):
     sent, path = _record_graph(ros, tmp_path / "flight.mcap")
+    pub_node = next(n for n in ros.nodes if n.get_name() == "publisher")
+    for p in [p for p in pub_node.publishers if p.topic_name == "/latched/info"]:
+        pub_node.destroy_publisher(p)  # the original latched publisher would answer the sink too
     sink = ros.node("sink")
     from rosgraph_msgs.msg import Clock
     topics = ["/odometry", "/motor_health", "/reference", "/latched/info"]
@@ -139,10 +142,12 @@ def test_replay_lockstep_reproduces_the_recording(ros, tmp_path):
         sink.create_subscription(cls, t, lambda m, t=t: got[t].append(m), qos)
     sink.create_subscription(Clock, "/clock", lambda m: clocks.append(m.clock.sec * 10**9 + m.clock.nanosec), 100)
 
+    expected = {t: 0 for t in topics}
+
     def step(topic, log_ns, data):  # lockstep: let the subscriber take each message before the next
-        n = sum(len(v) for v in got.values()) + 1
+        expected[topic] += 1
         order.append((topic, log_ns))
-        assert ros.spin_until(lambda: sum(len(v) for v in got.values()) >= n, 5)
+        assert ros.spin_until(lambda: len(got[topic]) >= expected[topic], 5), (topic, expected[topic])
 
     res = replay(path, ros.context, topics=topics, lockstep=True, on_message=step, wait_for=topics)
     assert res.published == {t: len(sent[t]) for t in topics}

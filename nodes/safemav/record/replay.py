@@ -122,6 +122,7 @@ def replay(path: str | Path, context=None, *, node=None, topics=None, exclude=No
                 waiting = [by_topic[t] for t in wait_for if t in by_topic]
                 while time.monotonic() < end and not all(p.get_subscription_count() > 0 for p in waiting):
                     time.sleep(0.02)
+                time.sleep(0.2)  # the graph sees the reader before the reliable writer has matched it
             topic_names = sorted({t for t, _ in pubs.values()})
             t_wall0 = time.monotonic()
 
