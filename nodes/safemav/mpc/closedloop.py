@@ -9,6 +9,7 @@ first-order yaw loop, a heavier true mass, and measurement noise on the estimate
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -171,7 +172,8 @@ class RunLog:
     status: np.ndarray
     qp_status: np.ndarray
     iterations: np.ndarray
-    solve_ms: np.ndarray
+    solve_ms: np.ndarray          # wall time of LinearMpc.solve()
+    solve_cpu_ms: np.ndarray      # thread CPU time of the same call
     plant: PlantParams = field(default_factory=PlantParams)
 
     def errors(self, t_from: float = 0.0) -> np.ndarray:
@@ -200,14 +202,17 @@ def run(mpc: LinearMpc, pos_fn, duration_s: float, plant: PlantParams | None = N
     mpc.reset()
     n = int(math.floor(duration_s / Tc)) + 1
     log = {k: [] for k in ("t", "r_true", "r_ref", "v_true", "att", "u", "slack", "status", "qps",
-                           "it", "ms")}
+                           "it", "ms", "cpu")}
     cmd = np.array([0.0, 0.0, 0.0, pp.mass_kg * G])
     for i in range(n):
         t = i * Tc
         r, v, a = derivatives(pos_fn, t + ks)
         yaw_r = 0.0 if yaw_fn is None else float(yaw_fn(t))
         rm, vm, qm, wm = measure(s, pp, rng, dyaw=(cmd[2] - s[8]) / pp.yaw_tau_s)
-        out = mpc.solve(MpcState(rm, vm, qm, wm, stamp_s=t), MpcReference(r, v, a, yaw_rad=yaw_r))
+        st_, ref_ = MpcState(rm, vm, qm, wm, stamp_s=t), MpcReference(r, v, a, yaw_rad=yaw_r)
+        c0 = time.thread_time()
+        out = mpc.solve(st_, ref_)
+        log["cpu"].append((time.thread_time() - c0) * 1e3)
         if qp_hook is not None:
             qp_hook(mpc)
         log["t"].append(t)
@@ -226,4 +231,5 @@ def run(mpc: LinearMpc, pos_fn, duration_s: float, plant: PlantParams | None = N
     A = {k: np.asarray(v) for k, v in log.items()}
     return RunLog(t=A["t"], r_true=A["r_true"], r_ref=A["r_ref"], v_true=A["v_true"],
                   att_true=A["att"], u_cmd=A["u"], slack_max=A["slack"], status=A["status"],
-                  qp_status=A["qps"], iterations=A["it"], solve_ms=A["ms"], plant=pp)
+                  qp_status=A["qps"], iterations=A["it"], solve_ms=A["ms"],
+                  solve_cpu_ms=A["cpu"], plant=pp)

@@ -81,7 +81,7 @@ class Integral:
     k_thrust: float = param(3.0, lo=0, hi=100, unit="1/s^3", assumed=True, doc="Q_I for T_I (vert. acc.)")
     att_max_deg: float = param(1.5, gt=0, hi=10, unit="deg", doc="thesis 3.7.1")
     mass_max_kg: float = param(1.0, gt=0, hi=10, unit="kg", doc="thesis 3.7.1: bound of T_I in kg-equivalent")
-    active_err_max_m: float = param(0.5, gt=0, unit="m", assumed=True,
+    active_err_max_m: float = param(0.15, gt=0, unit="m", assumed=True,
                                     doc="integrate only while |position error| is below this (anti wind-up)")
 
 
