@@ -17,8 +17,8 @@ Q_SV = quat.exp(TH_SV)
 
 class Log:
     def __init__(self):
-        self.t, self.status, self.e_r, self.e_th, self.e_v, self.sig_r, self.nees, self.e_rV = \
-            ([] for _ in range(8))
+        self.t, self.status, self.e_r, self.e_th, self.e_v, self.sig_r, self.nees, self.e_rV, self.e_w = \
+            ([] for _ in range(9))
 
 
 def fly(fl, f=None, skip=None, replace=None, order=None, every=4, nees_after=None, log_from=0.0):
@@ -36,12 +36,13 @@ def fly(fl, f=None, skip=None, replace=None, order=None, every=4, nees_after=Non
             f.propagate(fl.t_imu[i], fl.acc[i], fl.gyro[i])
             if i % every == 0 and f.initialised and fl.t_imu[i] >= log_from:
                 e = f.output(fl.t_imu[i])
-                r, v, q, _ = sd.body_truth(fl, P0, i)
+                r, v, q, w = sd.body_truth(fl, f.params, i)
                 log.t.append(fl.t_imu[i])
                 log.status.append(e.status)
                 log.e_r.append(np.linalg.norm(e.r_WB - r))
                 log.e_v.append(np.linalg.norm(e.v_WB - v))
                 log.e_th.append(quat.angle_between(e.q_WB, q))
+                log.e_w.append(np.linalg.norm(e.w_B - w))
                 log.sig_r.append(math.sqrt(np.trace(e.pose_cov[:3, :3])))
                 # the tracked point V (independent of the calibration split between r_WS and S_r_V)
                 rV = e.r_WS + quat.to_matrix(e.q_WS) @ e.r_SV
@@ -70,7 +71,10 @@ def test_accuracy_on_a_rich_flight():
     p = build(EstimationParams, {
         "extrinsics.r_SV_m": (list(R_SV + [0.003, -0.002, 0.003]), "test"),
         "extrinsics.q_SV": (list(quat.multiply(Q_SV, quat.exp([0.005, -0.005, 0.005]))), "test"),
-        "init.sigma_r_SV_m": (0.005, "test"), "init.sigma_theta_SV_rad": (0.01, "test")})
+        "init.sigma_r_SV_m": (0.005, "test"), "init.sigma_theta_SV_rad": (0.01, "test"),
+        # IMU 6 cm above and behind the CoM, mounted rotated by 90 deg about z
+        "extrinsics.r_BS_m": ([-0.03, 0.01, 0.06], "test"),
+        "extrinsics.q_BS": (list(quat.from_yaw(math.pi / 2)), "test")})
     fl = sd.make_flight(20.0, p, seed=0, r_SV=R_SV, q_SV=Q_SV, latency_s=0.01,
                         b_g0=[0.004, -0.003, 0.002], b_a0=[0.05, -0.04, 0.03])
     f, log, res = fly(fl, Eskf(p), log_from=0.5)
@@ -83,6 +87,8 @@ def test_accuracy_on_a_rich_flight():
     assert rms(log.e_r[m]) < 5e-3, rms(log.e_r[m])          # m
     assert rms(log.e_th[m]) < 3e-3, rms(log.e_th[m])        # rad (0.17 deg)
     assert rms(log.e_v[m]) < 2.5e-2, rms(log.e_v[m])        # m/s
+    # w_B: bias-corrected rate; one raw gyro sample has 3-D RMS noise sqrt(3 rate) sigma_omega
+    assert rms(log.e_w[m]) < 1.2 * math.sqrt(3 * p.imu.rate_hz) * p.imu.gyro_noise_density
     assert log.e_r.max() < 0.02 and log.e_th.max() < 0.02   # bounded from the start
     rejected = sum(not r.accepted for r in res.values() if r.reason != "init")
     assert rejected <= 10                              # chi2 99.9 % gate: ~2 expected out of 2000
@@ -92,7 +98,7 @@ def test_accuracy_on_a_rich_flight():
     assert np.all(np.abs(e.b_g - fl.b_g[-1]) < 3.5 * sig[9:12])
     assert np.all(np.abs(e.b_a - fl.b_a[-1]) < 3.5 * sig[12:15])
     # the output is of B: the IMU point differs from the body origin by the lever arm r_BS
-    assert math.isclose(np.linalg.norm(e.r_WS - e.r_WB), np.linalg.norm(P0.extrinsics.r_BS_m), rel_tol=1e-9)
+    assert math.isclose(np.linalg.norm(e.r_WS - e.r_WB), np.linalg.norm(p.extrinsics.r_BS_m), rel_tol=1e-9)
 
 
 def test_nees_and_nis_are_consistent_over_monte_carlo_runs():

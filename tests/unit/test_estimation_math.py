@@ -361,4 +361,4 @@ def test_imu_gaps_are_counted_and_far_future_poses_rejected_before_init():
     assert f.initialised
     assert f.propagate(0.2, [0, 0, 9.81], [0, 0, 0]) and f.counters["imu_gaps"] == 1
     e = f.output(0.2)
-    assert np.isfinite(e.P).all() and np.linalg.norm(e.r_WB - [0, 0, 1 - 0.05]) < 1e-2
+    assert np.isfinite(e.P).all() and np.linalg.norm(e.r_WB - [0, 0, 1]) < 1e-2

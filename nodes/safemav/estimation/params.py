@@ -101,9 +101,9 @@ class TimeoutParams:
 @dataclass(frozen=True)
 class ExtrinsicParams:
     """T_BS (IMU frame S in body frame B) and the initial calibration state S_r_V, q_SV."""
-    r_BS_m: tuple[float, ...] = param([0.0, 0.0, 0.05], length=3, lo=-2, hi=2, unit="m", assumed=True,
-                                      doc="B_r_S: position of the IMU in B (PixRacer on the soft-mounted"
-                                          " computer above the CoM)")
+    r_BS_m: tuple[float, ...] = param([0.0, 0.0, 0.0], length=3, lo=-2, hi=2, unit="m", assumed=True,
+                                      doc="B_r_S: position of the IMU in B (thesis gives none; 0 = IMU at"
+                                          " the CoM, as in the simulator where S = B)")
     q_BS: tuple[float, ...] = param([0.0, 0.0, 0.0, 1.0], length=4, lo=-1, hi=1,
                                     doc="q_BS [x, y, z, w]: IMU frame S to body B (S is FLU after the"
                                         " MAVLink FRD->FLU conversion)")
