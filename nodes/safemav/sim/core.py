@@ -182,7 +182,8 @@ class Plant:
         else:
             self._bg = np.zeros(3)
             self._ba = np.zeros(3)
-        self._imu_last_t = 0.0
+        self._bias_noise = self._rng.standard_normal((_NOISE_BLOCK, 6))
+        self._bias_i = 0
         self._mocap_queue: deque = deque()
         self._mocap_next_t = 0.0
         self._mocap_seq = 0
@@ -300,10 +301,15 @@ class Plant:
         # IMU biases: random walk (gyro) and bounded random walk (acc), eq 2.19d/e
         imu = self.params.imu
         if imu.enabled:
-            n = self._rng.standard_normal(6)
-            self._bg += imu.gyro_bias_rw * math.sqrt(dt_total) * n[:3]
+            if self._bias_i >= _NOISE_BLOCK:
+                self._bias_noise = self._rng.standard_normal((_NOISE_BLOCK, 6))
+                self._bias_i = 0
+            n = self._bias_noise[self._bias_i]
+            self._bias_i += 1
+            sq = math.sqrt(dt_total)
+            self._bg += (imu.gyro_bias_rw * sq) * n[:3]
             a = math.exp(-dt_total / imu.acc_bias_tau_s)
-            self._ba = a * self._ba + imu.acc_bias_rw * math.sqrt(dt_total) * n[3:]
+            self._ba = a * self._ba + (imu.acc_bias_rw * sq) * n[3:]
         mc = self.params.mocap
         if mc.enabled:
             t = self.t

@@ -34,6 +34,15 @@ MODE_NAMES = {v: k for k, v in MODES.items()}
 FORCE_MAGIC = 21196   # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces
 
 
+def _cross(a, b) -> np.ndarray:
+    """3-vector cross product (np.cross costs ~40 us on tiny arrays)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _clip(x, lo, hi):
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 @dataclass(frozen=True)
 class Px4Params:
     """Gains and rules of the emulated flight stack (PX4 defaults where PX4 has one)."""
@@ -269,7 +278,7 @@ class FlightStack:
         sp = self.setpoint
         mode = (self.main_mode, self.sub_mode)
         if self.main_mode == MAIN_OFFBOARD and sp is not None and sp.kind == "actuator":
-            cmd = np.clip(sp.motors, -1.0, 1.0)
+            cmd = _clip(sp.motors, -1.0, 1.0)
             if not self.vehicle.propulsion.bidirectional:
                 cmd = np.maximum(cmd, 0.0)
             self.last_cmd = cmd
@@ -284,7 +293,7 @@ class FlightStack:
         elif self.main_mode in (MAIN_MANUAL, MAIN_STABILIZED, MAIN_ACRO):
             x, y, z, r = self.manual / 1000.0
             q_sp = quat.multiply(quat.from_yaw(quat.yaw(st.q_WB)), quat.from_euler(y * 0.6, x * 0.6, 0.0))
-            thrust = float(np.clip(z, 0.0, 1.0))
+            thrust = float(_clip(z, 0.0, 1.0))
             rates_ff = np.array([0.0, 0.0, r * 2.0])
         else:
             a_sp, yaw_sp = self._position_control(t, dt, st, mode, sp)
@@ -340,12 +349,12 @@ class FlightStack:
         vxy = np.linalg.norm(v_sp[:2])
         if vxy > p.vel_max_xy:
             v_sp[:2] *= p.vel_max_xy / vxy
-        v_sp[2] = np.clip(v_sp[2], -max(p.vel_max_down, p.land_speed), p.vel_max_up)
+        v_sp[2] = _clip(v_sp[2], -max(p.vel_max_down, p.land_speed), p.vel_max_up)
         e_v = v_sp - v
         dv = np.zeros(3) if self._vel_prev is None else (v - self._vel_prev) / dt
         self._vel_prev = v.copy()
         a_sp = kv * e_v + ki * self._vel_int - kd * dv + a_ff
-        self._vel_int = np.clip(self._vel_int + e_v * dt, -3.0, 3.0)
+        self._vel_int = _clip(self._vel_int + e_v * dt, -3.0, 3.0)
         return a_sp, yaw_sp
 
     def _acc_to_attitude(self, st, a_sp, yaw_sp):
@@ -360,9 +369,9 @@ class FlightStack:
             F[:2] *= k
         z_B = F / np.linalg.norm(F)
         x_C = np.array([math.cos(yaw_sp), math.sin(yaw_sp), 0.0])
-        y_B = np.cross(z_B, x_C)
+        y_B = _cross(z_B, x_C)
         y_B /= np.linalg.norm(y_B)
-        x_B = np.cross(y_B, z_B)
+        x_B = _cross(y_B, z_B)
         q_sp = quat.from_matrix(np.column_stack([x_B, y_B, z_B]))
         C = quat.to_matrix(st.q_WB)
         T = self.vehicle.mass_kg * max(float(F @ C[:, 2]), 0.0)   # project on the present thrust axis
@@ -374,7 +383,7 @@ class FlightStack:
         if e[3] < 0:
             e = -e
         w_sp = 2.0 * np.asarray(self.p.att_p) * e[:3]
-        return np.clip(w_sp, -np.asarray(self.p.rate_max), np.asarray(self.p.rate_max))
+        return _clip(w_sp, -np.asarray(self.p.rate_max), np.asarray(self.p.rate_max))
 
     def _rate_and_mix(self, dt, st, w_sp, thrust):
         p = self.p
@@ -382,9 +391,9 @@ class FlightStack:
         e = np.asarray(w_sp) - w
         alpha = np.asarray(p.rate_p) * e + np.asarray(p.rate_i) * self._rate_int
         if not self.landed:
-            self._rate_int = np.clip(self._rate_int + e * dt, -0.3, 0.3)
-        M = self.J @ alpha + np.cross(w, self.J @ w)
-        cmd = self._mix(M, float(np.clip(thrust, 0.0, 1.0)))
+            self._rate_int = _clip(self._rate_int + e * dt, -0.3, 0.3)
+        M = self.J @ alpha + _cross(w, self.J @ w)
+        cmd = self._mix(M, float(_clip(thrust, 0.0, 1.0)))
         self.last_cmd = cmd
         return cmd
 
@@ -416,4 +425,4 @@ class FlightStack:
                     u = c0 + s * (d_rp + 0.0 * d_y)
                     u = u + (lo - u.min() if u.min() < lo else 0.0)
                     u = np.minimum(u, hi)
-        return np.clip(u, lo, hi)
+        return _clip(u, lo, hi)
