@@ -236,8 +236,8 @@ def test_qp_failure_uses_shifted_previous_solution():
 
 def test_integral_bounds_eq_3_27():
     m = LinearMpc(MpcParams())
-    for k in range(400):   # persistent 0.2 m error in x, y, z
-        m.solve(MpcState(np.array([0.2, 0.2, 0.8]), np.zeros(3), quat.IDENTITY, stamp_s=0.05 * k),
+    for k in range(400):   # persistent 8 cm error in x, y, z
+        m.solve(MpcState(np.array([0.08, 0.08, 0.92]), np.zeros(3), quat.IDENTITY, stamp_s=0.05 * k),
                 MpcReference(np.array([0.0, 0.0, 1.0])))
     uI = m.u_I
     assert uI[0] == pytest.approx(-math.radians(1.5))   # x too far -> pitch back
@@ -286,3 +286,40 @@ def test_params_validation():
     out = m.solve(level_state(), MpcReference(np.array([4.0, 0, 1])))
     assert out.ok and out.u_N.shape == (10, 3) and out.predicted_x_N.shape == (11, 8)
     assert p.integral_thrust_max == pytest.approx(G / p.vehicle.mass_kg)
+
+
+def test_fuzz_random_states_and_references_never_raise():
+    m = LinearMpc(MpcParams())
+    rng = np.random.default_rng(9)
+    N1 = m.N + 1
+    for i in range(300):
+        q = rng.normal(size=4)
+        if i % 7 == 0:
+            q[rng.integers(4)] = rng.choice([np.nan, np.inf, 1e30])
+        st = MpcState(rng.normal(size=3) * 10 ** rng.uniform(-2, 4), rng.normal(size=3) * 5,
+                      q, rng.normal(size=3) * 3 if i % 2 else None,
+                      stamp_s=float(i) * 0.05, voltage_v=float(rng.choice([14.8, np.nan, -1.0, 25.0])))
+        kind = i % 4
+        rows = int(rng.integers(1, N1 + 5))
+        r = rng.normal(size=(rows, 3)) * 10 ** rng.uniform(-2, 3) if kind else rng.normal(size=3)
+        ref = MpcReference(r, rng.normal(size=3) if kind == 2 else None,
+                           rng.normal(size=(rows, 3)) * 20 if kind == 3 else None,
+                           yaw_rad=float(rng.uniform(-10, 10)), yaw_rate_rps=float(rng.normal()))
+        out = m.solve(st, ref)
+        assert np.all(np.isfinite(out.q_WB_cmd)) and abs(np.linalg.norm(out.q_WB_cmd) - 1) < 1e-9
+        assert np.isfinite(out.thrust_n) and 0.0 <= out.thrust_n <= 6 * m.p.vehicle.propulsion.f_max_pos
+        assert 0.0 <= out.thrust_normalized <= 1.0
+        assert np.all(np.abs(out.u_N[:, :2]) <= math.radians(30.0) + math.radians(1.5) + 1e-6)
+        if out.status == core.OK:
+            assert out.qp_status == (0, 0, 0)
+
+
+def test_short_reference_is_held_after_its_last_sample(mpc_aabm):
+    m = mpc_aabm
+    m.reset()
+    short = np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0], [0.2, 0.0, 1.0]])
+    full = np.vstack([short, np.tile(short[-1], (m.N + 1 - 3, 1))])
+    a = m.solve(level_state(), MpcReference(short))
+    m.reset()
+    b = m.solve(level_state(), MpcReference(full))
+    assert a.ok and np.allclose(a.u_N, b.u_N)

@@ -53,7 +53,8 @@ class MpcState:
 
 @dataclass
 class MpcReference:
-    """Reference over the horizon, samples k = 0..N at t0 + k dt (a single row is held constant).
+    """Reference over the horizon, samples k = 0..N at t0 + k dt (a single (3,) row, or fewer
+    than N+1 rows, is held constant after its last sample; None means zero).
 
     r_WB, v_WB, a_WB: (N+1, 3) or (3,) in W (a_WB is the acceleration feed-forward);
     yaw_rad: scalar or (N+1,); yaw_rate_rps: scalar feed-forward.
@@ -233,6 +234,10 @@ class LinearMpc:
         if a.ndim == 2 and a.shape[1] == 3 and a.shape[0] >= N1:
             a = a[:N1]
             return a if a.flags.c_contiguous else np.ascontiguousarray(a)
+        if a.ndim == 2 and a.shape[1] == 3 and a.shape[0] >= 1:   # short: hold the last sample
+            buf[:a.shape[0]] = a
+            buf[a.shape[0]:] = a[-1]
+            return buf
         raise ValueError("bad reference shape")
 
     def _check_ref(self, ref: MpcReference):
