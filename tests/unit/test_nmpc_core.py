@@ -317,3 +317,16 @@ def test_lead_limit_escapes_the_180deg_zero_gradient_trap(params):
         final[lead] = math.degrees(quat.angle_between(x[3:7], [0.0, 0.0, 1.0, 0.0]))
     assert final[3.1416] > 179.0
     assert final[1.5] < 30.0
+
+
+def test_recovers_from_a_tilted_tumbling_start(params):
+    n = Nmpc(params)
+    x = hover_state([0, 0, 5])
+    x[3:7] = quat.from_euler(1.0, 0.3, 0.5)
+    x[7:10] = [2.0, -1.0, -3.0]
+    x[10:13] = [3.0, -2.0, 1.0]
+    sc = CL.Scenario(r_start=(0, 0, 5), r_goal=(0, 0, 5), yaw_goal=0.0, t_step_s=0.0, duration_s=3.0)
+    tr = CL.run(n, sc, CL.Plant(), x0=x)
+    assert tr.settled and tr.settle_time_s < 2.5
+    assert tr.x[:, 2].min() > 2.0             # loses less than 3 m of altitude
+    assert not tr.fallback.any()

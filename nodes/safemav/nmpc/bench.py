@@ -24,7 +24,7 @@ VARIANTS: dict[str, dict] = {
     "n_cond_20": {"solver.n_cond": 20},
     "casadi_generic_blasfeo_n_cond_40": {"solver.hpipm_dir": "casadi"},
     "casadi_generic_blasfeo_no_cond": {"solver.hpipm_dir": "casadi", "solver.n_cond": 0},
-    "qp_mu0_100": {"solver.qp_mu0": 100.0},
+    "qp_mu0_1": {"solver.qp_mu0": 1.0},
     "geometric_grid_N40_2s": {"time_grid": "geometric", "horizon_steps": 40, "solver.n_cond": 0},
     "geometric_grid_N60_2s": {"time_grid": "geometric", "horizon_steps": 60, "solver.n_cond": 0},
 }

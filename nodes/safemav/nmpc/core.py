@@ -307,6 +307,15 @@ class Nmpc:
             Xw[:] = self.X
             Uw[:] = self.U
         info = self.rti.step(x0, Xw, Uw, P, self.lbu, self.ubu)
+        sqp = self.p.solver
+        n_sqp, qp_iters = 1, info["qp_iterations"]
+        # optional extra Gauss-Newton iterations while the step is large (transients), time permitting
+        while (info["ok"] and n_sqp < sqp.max_sqp_iter and info["max_step"] > sqp.sqp_step_tol
+               and (time.perf_counter() - t_start) * 1e3 < sqp.sqp_time_budget * self.p.deadline_ms):
+            info = self.rti.step(x0, Xw, Uw, P, self.lbu, self.ubu)
+            n_sqp += 1
+            qp_iters += info["qp_iterations"]
+        info["qp_iterations"] = qp_iters
         elapsed = (time.perf_counter() - t_start) * 1e3
         if not info["ok"]:
             return self._fallback_after_shift(f"solver_{info['status']}", t_start)

@@ -1,5 +1,10 @@
 """NMPC node: /odometry + /reference → /control/wrench ([M_B, T]) at 100 Hz, with predictions and stats.
 
+The control tick is driven by the state: a solve starts as soon as an odometry sample crosses the
+next 10 ms boundary (no timer phase error, minimal latency; in the lockstep simulator this makes a
+run repeatable), and the command carries the stamp of the state it was computed from.  A timer
+watches for a missing state.
+
 Failsafes: solver failure or deadline overrun → the core's shifted previous solution (reported on
 /nmpc/stats and /diagnostics); odometry older than ``state_timeout_s`` → no command is published,
 so the MAVLink node stops streaming and PX4's own failsafe takes over.
@@ -11,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry, Path
-from safemav_interfaces.msg import MotorHealth, SolverStats
+from safemav_interfaces.msg import SolverStats
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from safemav.common import topics as T
@@ -28,7 +33,8 @@ class NmpcNodeParams(NmpcParams):
     rate_hz: float = param(100.0, gt=0, hi=1000, unit="Hz")
     state_timeout_s: float = param(0.1, gt=0, hi=5, unit="s", doc="older odometry → stop commanding")
     path_rate_hz: float = param(10.0, gt=0, hi=100, unit="Hz")
-    drop_yaw_on_failure: bool = param(False, doc="zero the yaw gain after a motor failure (strategy drop_yaw)")
+    tick_deadline_ms: float = param(10.0, gt=0, hi=1000, unit="ms",
+                                    doc="a solve longer than this is a deadline miss (counted, reported)")
 
 
 class NmpcNode(SafemavNode):
@@ -48,7 +54,8 @@ class NmpcNode(SafemavNode):
         self.path_pub = self.create_publisher(Path, T.NMPC_PATH, 5)
         self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
         self.create_subscription(MultiDOFJointTrajectory, T.REFERENCE, self._on_ref, QOS_STREAM)
-        self.timer = self.create_timer(1.0 / self.p.rate_hz, self._tick)
+        self.t_next = None
+        self.timer = self.create_timer(0.05, self._watchdog)
         self._path_every = max(1, int(round(self.p.rate_hz / self.p.path_rate_hz)))
         self.diag.set("backend", getattr(self.core, "backend", "?"))
 
@@ -59,6 +66,12 @@ class NmpcNode(SafemavNode):
             return
         self.x = x
         self.t_x = self.now_s()
+        t = stamp_to_s(m.header.stamp)
+        if self.t_next is None or t < self.t_next - 0.5 / self.p.rate_hz:
+            self.t_next = t                       # first sample, or the clock went backwards
+        if t >= self.t_next - 1e-6:
+            self.t_next = max(self.t_next + 1.0 / self.p.rate_hz, t + 0.5 / self.p.rate_hz)
+            self._tick(m.header.stamp, t)
 
     def _on_ref(self, m: MultiDOFJointTrajectory) -> None:
         try:
@@ -77,12 +90,12 @@ class NmpcNode(SafemavNode):
         w[:, 2] = wz
         self.ref = (ts, r, q, v, w, uff)
 
-    def _tick(self) -> None:
-        t = self.now_s()
-        if self.x is None or t - self.t_x > self.p.state_timeout_s:
-            self.diag.count("stale_state_ticks")
+    def _watchdog(self) -> None:
+        if self.x is None or self.now_s() - self.t_x > self.p.state_timeout_s:
+            self.diag.count("stale_state_checks")
             self.diag.status(WARN, "no fresh odometry: not commanding")
-            return
+
+    def _tick(self, stamp, t: float) -> None:
         if self.ref is None:
             ref = NmpcReference.hover(self.x[0:3], 0.0, self.p)
         else:
@@ -90,7 +103,7 @@ class NmpcNode(SafemavNode):
             ref = NmpcReference.from_samples(t, ts, r, self.p, q=q, v=v, w=w, u_ff=uff)
         sol = self.core.solve(self.x, ref)
         self.tick += 1
-        missed = sol.solve_time_ms > self.p.deadline_ms
+        missed = sol.solve_time_ms > self.p.tick_deadline_ms
         self.misses += int(missed)
         self.fallbacks += int(sol.fallback)
         if sol.fallback:
@@ -101,16 +114,16 @@ class NmpcNode(SafemavNode):
         u = sol.u0
         if finite(u):
             w = WrenchStamped()
-            w.header.stamp = self.get_clock().now().to_msg()
+            w.header.stamp = stamp
             w.header.frame_id = T.BODY_FRAME
             w.wrench.torque.x, w.wrench.torque.y, w.wrench.torque.z = (float(x) for x in u[:3])
             w.wrench.force.z = float(u[3])
             self.pub.publish(w)
         st = SolverStats()
-        st.header.stamp = self.get_clock().now().to_msg()
+        st.header.stamp = stamp
         st.solver = f"nmpc/{self.p.solver.scheme}"
         st.solve_time_ms = float(sol.solve_time_ms)
-        st.deadline_ms = float(self.p.deadline_ms)
+        st.deadline_ms = float(self.p.tick_deadline_ms)
         st.iterations = int(getattr(sol, "qp_iterations", 0) or 0)
         st.status = str(sol.status)
         st.fallback = bool(sol.fallback)

@@ -39,12 +39,15 @@ class NmpcSolver:
     qp_mode: str = param("speed_abs", choices=["speed_abs", "speed", "balance", "robust"])
     qp_iter_max: int = param(30, lo=1, hi=500)
     qp_tol: float = param(1e-4, gt=0, lt=1)
-    qp_mu0: float = param(1.0, gt=0, doc="initial barrier parameter (1 gave the fewest IPM iterations here)")
+    qp_mu0: float = param(100.0, gt=0, doc="initial barrier parameter (1 needs fewer IPM iterations on the step, 100 recovered more large-tilt starts)")
     n_cond: int = param(40, lo=0, hi=10000, doc="partial condensing into this many blocks (0 = none)")
     ric_alg: int = param(0, choices=[0, 1], doc="0 classical Riccati, 1 square-root")
     hpipm_dir: str = param("auto", doc="'auto' (AVX2 build if installed, see safemav.nmpc.backend), 'casadi' "
                                         "(bundled generic build) or a prefix with lib/libhpipm.so, "
                                         "lib/libblasfeo.so, include/hpipm")
+    max_sqp_iter: int = param(1, lo=1, hi=50, doc="Gauss-Newton iterations per tick (1 = pure RTI)")
+    sqp_step_tol: float = param(1e-2, gt=0, doc="stop the extra iterations when max |step| is below this")
+    sqp_time_budget: float = param(0.5, gt=0, hi=1, doc="extra iterations only while elapsed < this × deadline")
     warm_start: str = param("shift", choices=["shift", "keep"], doc="initial guess for the next tick")
 
 
