@@ -160,3 +160,85 @@ def test_replay_lockstep_reproduces_the_recording(ros, tmp_path):
     ros.spin_for(0.2)
     assert clocks and all(b >= a for a, b in zip(clocks, clocks[1:]))
     assert clocks[-1] == order[-1][1]
+
+
+def test_sim_time_log_times_and_bad_topics_do_not_stop_recording(ros, tmp_path):
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Int32, String
+    pub_node = ros.node("simpubs")
+    clock = pub_node.create_publisher(Clock, "/clock", 10)
+    a = pub_node.create_publisher(String, "/a", 10)
+    x1 = pub_node.create_publisher(String, "/mixed", 10)
+    import rclpy
+    from rclpy.node import Node
+    other = rclpy.Context()  # a second participant: Fast DDS refuses two types in one
+    rclpy.init(context=other, domain_id=ros.domain_id)
+    other_node = Node("other_types", context=other)
+    x2 = other_node.create_publisher(Int32, "/mixed", 10)  # one topic, two types: refused, counted
+    assert ros.spin_until(lambda: len(dict(pub_node.get_topic_names_and_types()).get("/mixed", [])) == 2, 10)
+    rec = ros.add(RecorderNode(overrides={"path": str(tmp_path / "sim.mcap"), "use_sim_time": True,
+                                          "discovery_period_s": 0.1, "exclude": "/clock"}, context=ros.context))
+    assert ros.spin_until(lambda: "/a" in rec.subs and a.get_subscription_count() > 0 and "/mixed" in rec.failed, 10)
+    for k in range(5):
+        c = Clock()
+        c.clock.sec = 500 + k
+        clock.publish(c)
+        ros.spin_for(0.05)
+        a.publish(String(data=f"m{k}"))
+        x1.publish(String(data="?"))
+        x2.publish(Int32(data=1))
+        assert ros.spin_until(lambda: rec.counts().get("/a", 0) == k + 1, 5)
+    (path,) = rec.close()
+    other_node.destroy_node()
+    other.try_shutdown()
+    assert "several types" in rec.failed["/mixed"] and rec.diag.counters["topics_not_recorded"] == 1
+    from mcap.reader import make_reader
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        assert "/mixed" not in {c.topic for c in r.get_summary().channels.values()}
+        msgs = [(c.topic, m.log_time) for _, c, m in r.iter_messages(topics=["/a"])]
+    assert [t for t, _ in msgs] == ["/a"] * 5
+    assert [ns for _, ns in msgs] == [(500 + k) * 10**9 for k in range(5)]  # log time = /clock time
+
+
+def test_replay_with_timing_fills_the_clock_and_filters(ros, tmp_path):
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import String
+
+    from safemav.record import schema as S
+    from safemav.record.bag import BagWriter
+    w = BagWriter(tmp_path / "t.mcap")
+    for t in ("/a", "/b"):
+        w.add_topic(t, "std_msgs/msg/String", S.ros2msg_schema("std_msgs/msg/String"))
+    t0 = 7 * 10**9
+    for k in range(10):  # 0.05 s apart, 0.45 s long
+        w.write("/a" if k % 2 == 0 else "/b", serialize_message(String(data=str(k))), t0 + k * 50_000_000)
+    (path,) = w.close()
+    sink = ros.node("sink2")
+    got, clocks = [], []
+    sink.create_subscription(String, "/a", lambda m: got.append(m.data), 100)
+    sink.create_subscription(String, "/b", lambda m: got.append("b" + m.data), 100)
+    sink.create_subscription(Clock, "/clock", lambda m: clocks.append(m.clock.sec * 10**9 + m.clock.nanosec), 1000)
+    import threading
+    res = {}
+    th = threading.Thread(target=lambda: res.update(r=replay(path, ros.context, topics=["/a"], rate=4.0,
+                                                              start_offset_s=0.1, clock_period_s=0.02,
+                                                              wait_for=["/a"])))
+    th.start()
+    ros.spin_until(lambda: not th.is_alive(), 20)
+    th.join()
+    ros.spin_until(lambda: len(got) >= 4 and clocks and clocks[-1] == t0 + 8 * 50_000_000, 5)
+    assert res["r"].published == {"/a": 4}  # k = 2, 4, 6, 8 (offset 0.1 s skips k = 0; /b filtered)
+    assert got == ["2", "4", "6", "8"]
+    assert clocks[0] == t0 + 100_000_000 and clocks[-1] == t0 + 400_000_000
+    assert all(b - a <= 20_000_000 for a, b in zip(clocks, clocks[1:]))  # fill-in ticks every 20 ms
+
+
+def test_cli_arguments_become_ros_parameters():
+    from safemav.record.node import ros_args_from_cli
+    args = ros_args_from_cli(["/imu", "/odometry", "-o", "out/x.mcap", "--compression", "lz4",
+                              "--split-duration", "60", "--use-sim-time"])
+    assert args[:2] == ["safemav-record", "--ros-args"]
+    params = [args[i + 1] for i, a in enumerate(args) if a == "-p"]
+    assert params == ["path:=out/x.mcap", "topics:=/imu,/odometry", "compression:=lz4",
+                      "split_duration_s:=60.0", "use_sim_time:=true"]

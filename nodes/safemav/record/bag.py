@@ -160,8 +160,12 @@ class BagWriter:
         self._seq[topic] = 0
         self._register(info)
 
-    def write(self, topic: str, data: bytes, log_ns: int, publish_ns: int | None = None) -> None:
-        """Append one serialized message (``log_ns`` = receive time; ``publish_ns`` defaults to it)."""
+    def write(self, topic: str, data: bytes, log_ns: int, publish_ns: int | None = None,
+              now_ns: int | None = None) -> None:
+        """Append one serialized message (``log_ns`` = receive time; ``publish_ns`` defaults to it).
+
+        ``now_ns`` is the time on the clock :meth:`tick` is called with (chunk ageing); it defaults
+        to ``log_ns`` (a recorder on simulated time passes a steady clock here instead)."""
         cid = self._channel_ids[topic]  # KeyError for an unregistered topic
         if self._split_due(log_ns):
             self._finish_file()
@@ -170,7 +174,7 @@ class BagWriter:
         if self._file_first_ns is None:
             self._file_first_ns = log_ns
         if self._chunk_first_ns is None:
-            self._chunk_first_ns = log_ns
+            self._chunk_first_ns = log_ns if now_ns is None else now_ns
         seq = self._seq[topic] = (self._seq[topic] + 1) & 0xFFFFFFFF
         before = self._f.pos
         self._w.add_message(cid, log_time=int(log_ns), data=data,

@@ -16,6 +16,7 @@ import re
 import time
 from pathlib import Path
 
+from rclpy.clock import Clock, ClockType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from safemav.common.rosnode import ERROR, OK, WARN, SafemavNode, run_node
@@ -76,7 +77,9 @@ class RecorderNode(SafemavNode):
         self.get_logger().info(f"recording into {self.bag.path}")
         self.discover()
         self.discovery_timer = self.create_timer(p.discovery_period_s, self.discover)
-        self.flush_timer = self.create_timer(min(0.1, p.chunk_max_age_s / 2), self._tick)
+        # chunk ageing runs on the steady clock: a paused or slow simulation must not hold data back
+        self.flush_timer = self.create_timer(min(0.1, p.chunk_max_age_s / 2), self._tick,
+                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     # ------------------------------------------------------------------ topics
     def selected(self, topic: str) -> bool:
@@ -136,11 +139,14 @@ class RecorderNode(SafemavNode):
         batch = self.p.drain_batch
         holder: list = []
 
+        steady = time.monotonic_ns
+
         def on_message(data: bytes, topic=topic):
             try:
-                log_ns = clock.now().nanoseconds
-                pub_ns = stamp(data) if stamped else None
-                bag.write(topic, data, log_ns, pub_ns or None)
+                pub_ns = (stamp(data) if stamped else None) or None
+                # before the first /clock a sim-time node reads 0: use the stamp then
+                log_ns = clock.now().nanoseconds or pub_ns or 0
+                bag.write(topic, data, log_ns, pub_ns, steady())
                 # take what else is queued on this subscription now: one executor round trip per
                 # burst instead of per message (the executor's per-message overhead dominates)
                 if batch and holder:
@@ -151,8 +157,8 @@ class RecorderNode(SafemavNode):
                             if got is None:
                                 break
                             data = got[0]
-                            bag.write(topic, data, clock.now().nanoseconds,
-                                      (stamp(data) if stamped else None) or None)
+                            pub_ns = (stamp(data) if stamped else None) or None
+                            bag.write(topic, data, clock.now().nanoseconds or pub_ns or 0, pub_ns, steady())
             except Exception as e:  # a bad message or a full disk must not kill the node
                 self.diag.count("write_errors")
                 if self.diag.counters["write_errors"] == 1:
@@ -168,7 +174,7 @@ class RecorderNode(SafemavNode):
         if self.closed:
             return
         try:
-            if self.bag.tick(self.get_clock().now().nanoseconds):
+            if self.bag.tick(time.monotonic_ns()):
                 self.diag.set("chunks", self.bag.chunks)
         except Exception as e:
             self.diag.count("write_errors")
