@@ -24,6 +24,18 @@ CFLAGS = ("-O2", "-fPIC", "-shared", "-march=native", "-fno-math-errno")
 COMPILE_COUNT = 0
 
 
+def _cpu_tag() -> str:
+    """-march=native code is CPU-specific: the CPU flags go into the cache key."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return hashlib.sha256(line.encode()).hexdigest()[:12]
+    except OSError:
+        pass
+    import platform
+    return platform.machine()
+
+
 def casadi_dir() -> Path:
     return Path(ca.__file__).resolve().parent
 
@@ -82,7 +94,7 @@ def build(name: str, functions: list[ca.Function], extra_source: str = "",
         ldir = Path(lib_dir).resolve() if lib_dir else cdir
         link = [f"-L{ldir}", f"-Wl,-rpath,{ldir}"] + [f"-l{lib}" for lib in libs]
     h = hashlib.sha256()
-    for part in (src, hdr, extra_source, " ".join(flags + link), ca.__version__, name):
+    for part in (src, hdr, extra_source, " ".join(flags + link), ca.__version__, name, _cpu_tag()):
         h.update(part.encode())
         h.update(b"\0")
     digest = h.hexdigest()[:24]
