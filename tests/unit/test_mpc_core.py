@@ -236,7 +236,7 @@ def test_qp_failure_uses_shifted_previous_solution():
 
 def test_integral_bounds_eq_3_27():
     m = LinearMpc(MpcParams())
-    for k in range(400):   # persistent 8 cm error in x, y, z
+    for k in range(500):   # persistent 8 cm error in x, y, z
         m.solve(MpcState(np.array([0.08, 0.08, 0.92]), np.zeros(3), quat.IDENTITY, stamp_s=0.05 * k),
                 MpcReference(np.array([0.0, 0.0, 1.0])))
     uI = m.u_I
