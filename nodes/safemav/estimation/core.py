@@ -58,6 +58,7 @@ from .params import EstimationParams
 
 STATUS = ("init", "ok", "degraded", "lost")
 _EPS_T = 1e-9
+_MAX_PENDING = 32         # poses waiting for the IMU to reach their stamp
 
 
 @dataclass
@@ -261,6 +262,9 @@ class Eskf:
         t_new = self._T[(self._n - 1) % self._N]
         m = _Meas(t, zr, zq)
         if t > t_new + _EPS_T:
+            if len(self._pending) >= _MAX_PENDING:
+                self.counters["future"] += 1
+                return UpdateResult(False, "future", math.nan)
             i = bisect.bisect_right([x.t for x in self._pending], t)
             self._pending.insert(i, m)
             self.counters["deferred"] += 1
