@@ -330,3 +330,24 @@ def test_recovers_from_a_tilted_tumbling_start(params):
     assert tr.settled and tr.settle_time_s < 2.5
     assert tr.x[:, 2].min() > 2.0             # loses less than 3 m of altitude
     assert not tr.fallback.any()
+
+
+def test_runtime_weight_and_bound_changes_match_a_fresh_controller(params):
+    att = preset("attitude", deadline_ms=1000.0)
+    x = hover_state([0, 0, 1])
+    x[3:7] = quat.from_euler(0.2, -0.1, 0.3)
+    ref = NmpcReference.hover([1.0, 0.5, 1.5], 0.0, params)
+    fresh = Nmpc(att).solve(x, ref)
+    n = Nmpc(params)
+    n.set_weights(att.weights)
+    switched = n.solve(x, ref)
+    assert np.allclose(fresh.u0, switched.u0, atol=1e-8)
+    # shrink the box (e.g. after a motor failure): the commands respect the new box
+    n.reset()
+    lo, hi = [-0.3, -0.3, -0.05, 10.0], [0.3, 0.3, 0.05, 25.0]
+    n.set_input_bounds(lo, hi)
+    s = n.solve(x, ref)
+    assert not s.fallback
+    assert np.all(s.U >= np.array(lo) - 1e-8) and np.all(s.U <= np.array(hi) + 1e-8)
+    with pytest.raises(ValueError):
+        n.set_input_bounds(hi, lo)

@@ -18,7 +18,7 @@ from safemav.common.vehicle import G
 
 from . import backend
 from . import model as M
-from .params import NmpcParams
+from .params import NmpcParams, NmpcWeights
 from .rti import MultipleShootingRTI, QpOptions
 
 NX, NU = M.NX, M.NU
@@ -206,18 +206,14 @@ class Nmpc:
         self.ubu = np.ascontiguousarray(np.tile(params.u_max, (N, 1)), dtype=float)
         self.u_min = np.array(params.u_min)
         self.u_max = np.array(params.u_max)
-        w = params.weights
         Pm = np.zeros((N + 1, NP))
-        Pm[:N, I_WR], Pm[:N, I_WQ], Pm[:N, I_WV], Pm[:N, I_WW], Pm[:N, I_WU] = \
-            w.q_r, w.q_q, w.q_v, w.q_w, w.r_u
+        self.P = Pm
         # the gains are per 10 ms-step of eq 4.5b; on a non-uniform grid a stage stands for h_k of the
-        # cost integral, so scale its weights by h_k / dt_s (uniform grid: unchanged)
-        Pm[:N, 17:33] *= (self.h / params.dt_s)[:, None]
-        Pm[N, I_WR], Pm[N, I_WQ], Pm[N, I_WV], Pm[N, I_WW] = w.qN_r, w.qN_q, w.qN_v, w.qN_w
+        # cost integral, so set_weights scales its weights by h_k / dt_s (uniform grid: unchanged)
+        self.set_weights(params.weights)
         Pm[:N, I_DT] = self.h
         Pm[:, I_MASS] = params.vehicle.mass_kg
         Pm[:, I_J] = params.vehicle.inertia_kgm2
-        self.P = Pm
         self.u_hover = np.array([0.0, 0.0, 0.0, params.vehicle.hover_thrust_n])
         self._shift_x = _interp_plan(self.times, self.times + params.dt_s)
         self._shift_u = _interp_plan(self.times[:-1], self.times[:-1] + params.dt_s)
@@ -226,6 +222,37 @@ class Nmpc:
         self._Xw = np.zeros_like(self.X)
         self._Uw = np.zeros_like(self.U)
         self.reset()
+
+    # ------------------------------------------------------------------ run-time changes (no rebuild)
+    def set_weights(self, w: NmpcWeights) -> None:
+        """Switch gains (e.g. to another preset's weights) without recompiling."""
+        if not isinstance(w, NmpcWeights):
+            raise TypeError("weights must be an NmpcWeights")
+        N, Pm = self.N, self.P
+        Pm[:N, I_WR], Pm[:N, I_WQ], Pm[:N, I_WV], Pm[:N, I_WW], Pm[:N, I_WU] = \
+            w.q_r, w.q_q, w.q_v, w.q_w, w.r_u
+        Pm[:N, 17:33] *= (self.h / self.p.dt_s)[:, None]
+        Pm[N, I_WR], Pm[N, I_WQ], Pm[N, I_WV], Pm[N, I_WW] = w.qN_r, w.qN_q, w.qN_v, w.qN_w
+        Pm[N, I_WU] = 0.0
+
+    def set_input_bounds(self, u_min, u_max) -> None:
+        """New 4-D input box (e.g. the reduced admissible set after a motor failure, thesis 4.6)."""
+        lo, hi = np.asarray(u_min, dtype=float).reshape(4), np.asarray(u_max, dtype=float).reshape(4)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+            raise ValueError("input bounds must be finite with u_min < u_max")
+        self.u_min, self.u_max = lo, hi
+        self.lbu[:] = lo
+        self.ubu[:] = hi
+        self.U[:] = np.clip(self.U, lo, hi)
+
+    def set_model(self, mass_kg: float, inertia_kgm2) -> None:
+        """Controller-model mass and principal inertias (e.g. payload or CoM changes)."""
+        J = np.asarray(inertia_kgm2, dtype=float).reshape(3)
+        if not (np.isfinite(mass_kg) and mass_kg > 0 and np.all(np.isfinite(J)) and np.all(J > 0)):
+            raise ValueError("mass and inertias must be finite and positive")
+        self.P[:, I_MASS] = mass_kg
+        self.P[:, I_J] = J
+        self.u_hover = np.array([0.0, 0.0, 0.0, mass_kg * G])
 
     # ------------------------------------------------------------------ state handling
     def reset(self) -> None:
