@@ -367,7 +367,7 @@ def test_imu_gaps_are_counted_and_far_future_poses_rejected_before_init():
 def test_pending_future_poses_are_bounded():
     f, fl = _started_filter()
     t = f.time_s
-    res = [f.update_pose(t + 1e-4 * (i + 1), fl.r_WV[-1], fl.q_WV[-1]).reason for i in range(40)]
+    res = [f.update_pose(t + 5e-5 * (i + 1), fl.r_WV[-1], fl.q_WV[-1]).reason for i in range(40)]
     assert res[:32] == ["deferred"] * 32 and res[32:] == ["future"] * 8
     assert f.propagate(t + 0.0025, fl.acc[-1], fl.gyro[-1])
     assert f._pending == [] and f.counters["deferred"] == 32
