@@ -50,7 +50,8 @@ class Px4Params:
                                      doc="MC_ROLL_P, MC_PITCH_P, MC_YAW_P")
     rate_p: tuple[float, ...] = param([18.0, 18.0, 7.0], length=3, gt=0, hi=200, unit="1/s", assumed=True,
                                       doc="rate loop in angular-acceleration units (alpha = k * e_w)")
-    rate_i: tuple[float, ...] = param([8.0, 8.0, 3.0], length=3, lo=0, hi=200, unit="1/s^2", assumed=True)
+    rate_i: tuple[float, ...] = param([24.0, 24.0, 4.0], length=3, lo=0, hi=200, unit="1/s^2", assumed=True,
+                                      doc="I/P ratio of PX4 MC_ROLLRATE_I/P (0.2/0.15)")
     rate_max: tuple[float, ...] = param([3.8, 3.8, 3.5], length=3, gt=0, hi=20, unit="rad/s",
                                         doc="MC_ROLLRATE_MAX 220 deg/s, MC_YAWRATE_MAX 200 deg/s")
     pos_p: tuple[float, ...] = param([0.95, 0.95, 1.0], length=3, gt=0, hi=10, unit="1/s",
@@ -391,7 +392,7 @@ class FlightStack:
         e = np.asarray(w_sp) - w
         alpha = np.asarray(p.rate_p) * e + np.asarray(p.rate_i) * self._rate_int
         if not self.landed:
-            self._rate_int = _clip(self._rate_int + e * dt, -0.3, 0.3)
+            self._rate_int = _clip(self._rate_int + e * dt, -1.5, 1.5)
         M = self.J @ alpha + _cross(w, self.J @ w)
         cmd = self._mix(M, float(_clip(thrust, 0.0, 1.0)))
         self.last_cmd = cmd
