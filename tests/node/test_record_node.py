@@ -157,9 +157,8 @@ def test_replay_lockstep_reproduces_the_recording(ros, tmp_path):
             _same(a, b, t)
     # messages went out in log-time order and /clock followed them monotonically
     assert all(b[1] >= a[1] for a, b in zip(order, order[1:]))
-    ros.spin_for(0.2)
-    assert clocks and all(b >= a for a, b in zip(clocks, clocks[1:]))
-    assert clocks[-1] == order[-1][1]
+    assert ros.spin_until(lambda: clocks and clocks[-1] == order[-1][1], 5)
+    assert all(b >= a for a, b in zip(clocks, clocks[1:]))
 
 
 def test_sim_time_log_times_and_bad_topics_do_not_stop_recording(ros, tmp_path):
