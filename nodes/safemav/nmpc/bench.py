@@ -33,7 +33,7 @@ VARIANTS: dict[str, dict] = {
 def _stats(ms) -> dict:
     a = np.asarray(ms, dtype=float)
     return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
-            "max_ms": float(a.max()), "mean_ms": float(a.mean()), "n": int(a.size)}
+            "max_ms": float(a.max()), "mean_ms": float(a.mean()), "std_ms": float(a.std()), "n": int(a.size)}
 
 
 def _params(overrides: dict):
@@ -93,6 +93,7 @@ def bench(name: str = "nmpc", quick: bool = False) -> dict:
     if name != "nmpc":
         raise ValueError(f"unknown benchmark {name!r} (this module provides 'nmpc')")
     steps = 120 if quick else 320
+    load0 = os.getloadavg()[0]
     ipopt = run_ipopt(10 if quick else 40)
     best = run_rti(BEST, steps)
     out = {"name": "nmpc", "scheme": "RTI (1 Gauss-Newton QP/tick) + direct HPIPM, x0 eliminated, "
@@ -103,7 +104,9 @@ def bench(name: str = "nmpc", quick: bool = False) -> dict:
            "qp_iter_median": best["qp_iter_median"], "qp_iter_max": best["qp_iter_max"],
            "baseline": ipopt, "ratio_baseline_over_best_median": ipopt["median_ms"] / best["median_ms"],
            "ratio_baseline_over_best_p99": ipopt["p99_ms"] / best["p99_ms"],
-           "thesis_ms": {"mean": 5.2, "std": 0.6}}
+           "mean_ms": best["mean_ms"], "std_ms": best["std_ms"],
+           "thesis_ms": {"mean": 5.2, "std": 0.6},
+           "loadavg_1min_at_start": load0, "cpus": os.cpu_count()}
     if not quick:
         out["variants"] = {k: _subprocess(k, v, steps) for k, v in VARIANTS.items()}
     return out

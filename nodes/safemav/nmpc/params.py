@@ -128,6 +128,9 @@ PRESETS: dict[str, dict] = {
              "weights.q_q": [0.0, 0.0, 0.0], "weights.qN_q": [0.0, 0.0, 0.0],
              "weights.q_w": [5.0, 5.0, 5.0], "weights.qN_w": [5.0, 5.0, 5.0],
              "weights.r_u": [1.0, 1.0, 1.0, 1.0]},
+    # same 2 s horizon with 40 geometrically growing steps (first 10 ms): ~1/3 of the solve time,
+    # same closed-loop step response in the harness
+    "position_geometric40": {"time_grid": "geometric", "horizon_steps": 40, "solver.n_cond": 0},
     # input box every corner of which six unidirectional motors (Table 4.2) can produce
     "unidirectional": {"u_min": [-0.8, -0.8, -0.1, 8.0], "u_max": [0.8, 0.8, 0.1, 36.0]},
     # mixed: altitude + attitude (horizontal position free), e.g. manual-assisted flight
