@@ -371,3 +371,55 @@ def test_pending_future_poses_are_bounded():
     assert res[:32] == ["deferred"] * 32 and res[32:] == ["future"] * 8
     assert f.propagate(t + 0.0025, fl.acc[-1], fl.gyro[-1])
     assert f._pending == [] and f.counters["deferred"] == 32
+
+
+def test_fuzzed_input_stream_never_raises_or_corrupts_the_state():
+    """Random mix of good, late, early, duplicated, out-of-order, outlying and garbage inputs."""
+    rng = np.random.default_rng(5)
+    fl = sd.make_flight(10.0, P0, seed=21)
+    f = Eskf(P0)
+    garbage = [None, "x", [1, 2], [math.nan] * 3, [math.inf] * 4, np.zeros((3, 3)), 1e300, -1.0]
+    k = 0
+    j = 0
+    for step in range(6000):
+        u = rng.random()
+        if u < 0.6 and k < len(fl.t_imu):
+            jitter = rng.choice([0.0, 0.0, 0.0, -0.01, -3.0, 1e-12])
+            f.propagate(fl.t_imu[k] + jitter, fl.acc[k], fl.gyro[k])
+            k += 1
+        elif u < 0.8 and j < len(fl.t_pose):
+            i = max(0, min(len(fl.t_pose) - 1, j - int(rng.integers(0, 40))))
+            r, q = fl.r_WV[i].copy(), fl.q_WV[i].copy()
+            if rng.random() < 0.1:
+                r += rng.normal(size=3)
+            if rng.random() < 0.05:
+                q = -q
+            f.update_pose(fl.t_pose[i] + rng.choice([0.0, 0.0, 0.004, 0.5, -1.0]), r, q)
+            j = min(len(fl.t_pose), j + 1) if fl.t_pose[min(j, len(fl.t_pose) - 1)] <= f.time_s else j
+        else:
+            g = [garbage[rng.integers(len(garbage))] for _ in range(3)]
+            if rng.random() < 0.5:
+                assert f.propagate(*g) is False
+            else:
+                assert not f.update_pose(*g).accepted
+        if step % 50 == 0:
+            e = f.output(f.time_s if f._n else 0.0)
+            for a in (e.r_WB, e.v_WB, e.q_WB, e.w_B, e.pose_cov, e.twist_cov, e.P):
+                assert np.isfinite(a).all()
+            assert e.status in ("init", "ok", "degraded", "lost")
+            if f.initialised:
+                assert abs(np.linalg.norm(e.q_WB) - 1) < 1e-9
+                assert np.all(np.linalg.eigvalsh(e.P) > -1e-12)
+    assert f.initialised and sum(f.counters.values()) > 0
+    # and after the abuse, clean data brings it back onto the truth
+    kk = int(round(f.time_s * P0.imu.rate_hz))
+    for kind, i in fl.events():
+        if kind == 0 and i > kk:
+            f.propagate(fl.t_imu[i], fl.acc[i], fl.gyro[i])
+        elif kind == 1 and fl.t_pose[i] > f.time_s:
+            f.update_pose(fl.t_pose[i], fl.r_WV[i], fl.q_WV[i])
+    e = f.output(f.time_s)
+    k_end = int(round(f.time_s * P0.imu.rate_hz))
+    assert e.status == "ok", f.counters
+    rV = e.r_WS + quat.to_matrix(e.q_WS) @ e.r_SV
+    assert np.linalg.norm(rV - fl.r_WS[k_end]) < 0.02 and quat.angle_between(e.q_WS, fl.q_WS[k_end]) < 0.03
