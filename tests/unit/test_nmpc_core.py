@@ -351,3 +351,11 @@ def test_runtime_weight_and_bound_changes_match_a_fresh_controller(params):
     assert np.all(s.U >= np.array(lo) - 1e-8) and np.all(s.U <= np.array(hi) + 1e-8)
     with pytest.raises(ValueError):
         n.set_input_bounds(hi, lo)
+
+
+def test_step_tolerates_unmodelled_motor_lag(nmpc):
+    """Thesis model neglects motor dynamics; a 30 ms first-order lag must not break the step."""
+    nmpc.reset()
+    plant = CL.Plant(J=np.diag([0.033, 0.035, 0.067]), tau_u_s=0.03)
+    tr = CL.run(nmpc, CL.Scenario(duration_s=3.0), plant)
+    assert tr.settled and tr.settle_time_s < 2.5

@@ -25,10 +25,17 @@ class Plant:
     f_dist_W: np.ndarray = field(default_factory=lambda: np.zeros(3))
     m_dist_B: np.ndarray = field(default_factory=lambda: np.zeros(3))
     dt_s: float = 0.001
+    tau_u_s: float = 0.0      # first-order lag of the produced [M, T] (motor dynamics), 0 = none
+    _u_act: np.ndarray | None = None
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """One RK4 step; disturbances enter as extra force (world) / moment (body)."""
         u_eff = np.array(u, dtype=float)
+        if self.tau_u_s > 0:
+            if self._u_act is None:
+                self._u_act = u_eff.copy()
+            self._u_act += (u_eff - self._u_act) * (1.0 - np.exp(-self.dt_s / self.tau_u_s))
+            u_eff = self._u_act.copy()
         u_eff[0:3] += self.m_dist_B
         m = self.mass_kg
         if np.any(self.f_dist_W):
