@@ -1,6 +1,7 @@
 """ROS message helpers shared by the bridge node and the ground station (no node, no executor)."""
 from __future__ import annotations
 
+import array
 import importlib
 import math
 
@@ -37,6 +38,10 @@ def to_dict(msg, max_bytes: int = 64):
     if isinstance(msg, (bytes, bytearray, memoryview)):
         b = bytes(msg)
         return {"len": len(b)} if len(b) > max_bytes else list(b)
+    if isinstance(msg, array.array):
+        if msg.typecode in "bB" and len(msg) > max_bytes:
+            return {"len": len(msg)}
+        return [to_dict(v, max_bytes) for v in msg.tolist()]
     if isinstance(msg, np.ndarray):
         if msg.dtype == np.uint8 and msg.size > max_bytes:
             return {"len": int(msg.size)}
