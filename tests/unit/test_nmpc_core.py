@@ -359,3 +359,12 @@ def test_step_tolerates_unmodelled_motor_lag(nmpc):
     plant = CL.Plant(J=np.diag([0.033, 0.035, 0.067]), tau_u_s=0.03)
     tr = CL.run(nmpc, CL.Scenario(duration_s=3.0), plant)
     assert tr.settled and tr.settle_time_s < 2.5
+
+
+def test_default_box_is_the_derived_propulsion_box_rounded_down():
+    from safemav.nmpc.params import derive_input_box
+    p = default_params()
+    lo, hi = derive_input_box(p.vehicle, p.u_min[3], p.u_max[3], p.u_max[2], tol=1e-2)
+    assert p.u_max[0] <= hi[0] < p.u_max[0] + 0.1
+    wider = with_(p, u_min=[-hi[0] - 0.05, -hi[0] - 0.05, -0.15, 5.0], u_max=[hi[0] + 0.05, hi[0] + 0.05, 0.15, 35.0])
+    assert not box_corners_feasible(wider)

@@ -179,6 +179,28 @@ def box_corners_feasible(p: NmpcParams, bidirectional: bool | None = None) -> bo
     return True
 
 
+def derive_input_box(vehicle, t_min: float, t_max: float, mz_max: float,
+                     bidirectional: bool | None = None, tol: float = 1e-3):
+    """Largest symmetric roll/pitch moment bound a such that every corner of
+    [-a,-a,-mz_max,t_min] .. [a,a,mz_max,t_max] is feasible (see box_corners_feasible).
+    Returns (u_min, u_max) lists, or None if even a = 0 is infeasible."""
+    from safemav.common.params import build
+
+    def ok(a):
+        p = build(NmpcParams, {"u_min": ([-a, -a, -mz_max, t_min], "derive"),
+                               "u_max": ([a, a, mz_max, t_max], "derive")})
+        p = dataclasses.replace(p, vehicle=vehicle)
+        return box_corners_feasible(p, bidirectional)
+
+    if not ok(1e-6):
+        return None
+    lo, hi = 1e-6, 10.0
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return [-lo, -lo, -mz_max, t_min], [lo, lo, mz_max, t_max]
+
+
 def with_(p, **changes):
     """dataclasses.replace that re-validates (nested keys with '__')."""
     flat = {k: (v, "replace") for k, v in P.to_flat(p).items()}
@@ -188,5 +210,5 @@ def with_(p, **changes):
 
 
 __all__ = ["NmpcParams", "NmpcWeights", "NmpcSolver", "PRESETS", "preset", "default_params",
-           "box_corners_feasible", "with_"]
+           "box_corners_feasible", "derive_input_box", "with_"]
 _ = dataclasses
