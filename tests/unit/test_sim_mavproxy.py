@@ -93,7 +93,8 @@ class MavProxy:
 def test_mavproxy_connects_arms_enters_offboard_and_reads_telemetry(tmp_path):
     port = _free_udp_port()
     plant = Plant()
-    emu = Px4Emulator(plant, EmulatorParams(max_speed_factor=2.0, lockstep_timeout_s=0.1),
+    # a GCS link: IMU at 50 Hz so a slow (loaded) MAVProxy never overflows its socket buffer
+    emu = Px4Emulator(plant, EmulatorParams(max_speed_factor=1.0, lockstep_timeout_s=0.1, imu_rate_hz=50.0),
                       udp=("127.0.0.1", port), bind=("127.0.0.1", 0))
     emu.start()
     # the companion computer's setpoint stream (hover-ish thrust, level, nose east)
