@@ -412,11 +412,11 @@ def test_fuzzed_input_stream_never_raises_or_corrupts_the_state():
                 assert np.all(np.linalg.eigvalsh(e.P) > -1e-12)
     assert f.initialised and sum(f.counters.values()) > 0
     # and after the abuse, clean data brings it back onto the truth
-    kk = int(round(f.time_s * P0.imu.rate_hz))
+    t_end = f.time_s
     for kind, i in fl.events():
-        if kind == 0 and i > kk:
+        if kind == 0 and fl.t_imu[i] > t_end:
             f.propagate(fl.t_imu[i], fl.acc[i], fl.gyro[i])
-        elif kind == 1 and fl.t_pose[i] > f.time_s:
+        elif kind == 1 and fl.t_pose[i] > t_end:
             f.update_pose(fl.t_pose[i], fl.r_WV[i], fl.q_WV[i])
     e = f.output(f.time_s)
     k_end = int(round(f.time_s * P0.imu.rate_hz))
