@@ -10,9 +10,13 @@ import sys
 
 
 def info(path: str) -> dict:
+    from mcap.exceptions import McapError
     from mcap.reader import make_reader
     with open(path, "rb") as f:
-        s = make_reader(f).get_summary()
+        try:
+            s = make_reader(f).get_summary()
+        except McapError as e:
+            raise ValueError(f"{path}: unreadable summary ({e}) — try `safemav mcap recover {path}`") from None
     if s is None or s.statistics is None:
         raise ValueError(f"{path}: no summary (truncated?) — try `safemav mcap recover {path}`")
     st = s.statistics

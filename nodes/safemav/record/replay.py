@@ -77,6 +77,7 @@ def replay(path: str | Path, context=None, *, node=None, topics=None, exclude=No
     topics whose publishers must have a subscriber before the replay starts.  ``stop()``: polled
     between messages; True ends the replay.
     """
+    from mcap.exceptions import McapError
     from mcap.reader import make_reader
     from rclpy.node import Node
     from rosgraph_msgs.msg import Clock
@@ -95,7 +96,10 @@ def replay(path: str | Path, context=None, *, node=None, topics=None, exclude=No
     try:
         with open(path, "rb") as f:
             reader = make_reader(f)
-            summary = reader.get_summary()
+            try:
+                summary = reader.get_summary()
+            except McapError as e:
+                raise ValueError(f"{path}: unreadable summary ({e}) — run `safemav mcap recover {path}` first") from None
             if summary is None or summary.statistics is None:
                 raise ValueError(f"{path}: no summary (truncated?) — run `safemav mcap recover {path}` first")
             st = summary.statistics

@@ -147,9 +147,14 @@ def load_series(path: str | Path, topics: list[str] | None = None) -> dict[str, 
     """
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
+    from mcap.exceptions import McapError
     rows: dict[str, dict[str, list]] = {}
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        try:
+            reader.get_summary()
+        except McapError as e:
+            raise ValueError(f"{path}: unreadable summary ({e}) — run `safemav mcap recover {path}` first") from None
         for schema, channel, msg, dec in reader.iter_decoded_messages(topics=topics, log_time_order=True):
             typ = _norm_type(schema.name) if schema is not None else ""
             r = rows.setdefault(channel.topic, {"t": [], "t_log": []})
