@@ -289,3 +289,12 @@ def test_standalone_main_runs_and_closes(capsys):
     assert data[0] == 0xFD                                   # MAVLink 2 frame
     out = capsys.readouterr().out
     assert '"ticks": 100' in out
+
+
+def test_failing_tick_hook_does_not_stop_the_emulator():
+    def bad(info):
+        raise RuntimeError("subscriber bug")
+    emu = Px4Emulator(Plant(), udp=None, bind=None, on_tick=bad)
+    for _ in range(20):
+        emu.tick()
+    assert emu.stats["on_tick_errors"] == 20 and emu.t == pytest.approx(0.2)

@@ -156,6 +156,7 @@ class Px4Emulator:
         self._rx = mavlink.MAVLink(None, srcSystem=self.p.sysid, srcComponent=self.p.compid)
         self._rx.robust_parsing = True
         self._new_setpoint = False
+        self._t_tick_end = plant.t        # sim time at the end of the last tick (lockstep stamp gate)
         self._cmd = np.zeros(6)
         self._steps_per_tick = int(round(self.p.tick_s / self.p.plant_dt_s))
         self._step_i = 0
@@ -290,10 +291,16 @@ class Px4Emulator:
                 self._mocap_seq = m.seq
                 mocap_new = m
         self._periodic(P.t)
+        self._t_tick_end = P.t
         self.stats["ticks"] += 1
         info = TickInfo(P.t, P.state, mocap_new, P.battery(), fcu.armed, fcu.mode_name, self._cmd.copy())
         if self.on_tick is not None:
-            self.on_tick(info)
+            try:
+                self.on_tick(info)
+            except Exception as e:   # a failing subscriber must not stop the vehicle
+                self.stats["on_tick_errors"] = self.stats.get("on_tick_errors", 0) + 1
+                if self.stats["on_tick_errors"] == 1:
+                    self.statustext(mavlink.MAV_SEVERITY_WARNING, f"sim hook error: {type(e).__name__}")
         return info
 
     def _flush_events(self):
@@ -480,7 +487,16 @@ class Px4Emulator:
                 return
             self.stats["setpoints"] += 1
             self.fcu.on_setpoint(sp)
-            self._new_setpoint = True
+            # lockstep: only a setpoint computed from this tick's data releases the next tick.  The
+            # MAVLink node stamps setpoints with the time of the state they were computed from
+            # (time_usec / time_boot_ms on the sim clock); a keep-alive repeat of an older one does
+            # not count.  Peers that send no stamp (0) release the tick as before.
+            stamp = (m.time_usec * 1e-6 if mid == mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
+                     else m.time_boot_ms * 1e-3)
+            if stamp <= 0.0 or stamp >= self._t_tick_end - 1.5e-3:
+                self._new_setpoint = True
+            else:
+                self.stats["stale_setpoints"] = self.stats.get("stale_setpoints", 0) + 1
             return
         if mid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
             self._command(m.command, [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7],
