@@ -124,9 +124,10 @@ def close_q(a, b, tol=1e-5):
 
 # ------------------------------------------------------------------------------------------ inputs
 
-def test_imu_400hz_in_enu_flu_with_fcu_attitude(rig, ros):
+@pytest.mark.parametrize("fast_path", [True, False], ids=["rx-thread", "node-thread"])
+def test_imu_400hz_in_enu_flu_with_fcu_attitude(rig, ros, fast_path):
     q_nf = Q.from_euler(0.3, 0.2, 0.5)       # PX4: roll right-down, nose up, yaw 0.5 rad east of north
-    node, peer = rig.start(q_ned_frd=[q_nf[3], q_nf[0], q_nf[1], q_nf[2]], gyro_frd=[0.1, 0.2, 0.3],
+    node, peer = rig.start({"imu_fast_path": fast_path}, q_ned_frd=[q_nf[3], q_nf[0], q_nf[1], q_nf[2]], gyro_frd=[0.1, 0.2, 0.3],
                            acc_frd=[0.5, -0.4, -9.7])
     assert ros.spin_until(lambda: len(rig.imu) > 20, 5)
     n0, s0 = len(rig.imu), peer.imu_sent
@@ -150,6 +151,19 @@ def test_imu_400hz_in_enu_flu_with_fcu_attitude(rig, ros):
     assert all(b >= a for a, b in zip(stamps, stamps[1:]))
     assert abs(stamps[-1] - node.now_s()) < 1.0       # graph clock, not the FCU's boot clock
     assert node.fcu_state().imu_rate_hz == pytest.approx(400.0, rel=1e-3)   # from FCU sample stamps
+
+
+def test_no_imu_sample_lost_after_an_executor_stall(rig, ros):
+    # a slow callback elsewhere in the process stalls the executor; the backlog must reach a
+    # subscriber on the same executor (QOS_STREAM keeps 20) without overflowing its history
+    node, peer = rig.start()
+    assert ros.spin_until(lambda: len(rig.imu) > 20, 5)
+    ros.spin_for(0.1)
+    n0, s0 = len(rig.imu), peer.imu_sent
+    time.sleep(0.3)
+    s1 = peer.imu_sent
+    assert s1 - s0 > 60
+    assert ros.spin_until(lambda: len(rig.imu) - n0 >= s1 - s0, 3), (len(rig.imu) - n0, s1 - s0)
 
 
 def test_battery_and_fcu_state(rig, ros):

@@ -121,6 +121,8 @@ class MavlinkParams:
     command_retries: int = param(3, lo=0, hi=20, doc="re-sends of a COMMAND_LONG without ACK")
     offboard_on_arm: bool = param(True, doc="an arm request first switches PX4 to OFFBOARD")
     imu_frame_id: str = param("imu")
+    imu_fast_path: bool = param(True, doc="publish /imu and /fcu/attitude from the receive thread (lowest "
+                                          "latency); false: from the node thread like everything else")
     imu_stamp: str = param("fcu_offset", choices=("receive", "fcu", "fcu_offset"),
                            doc="how /imu is stamped: receive time, FCU time (simulation), FCU time + "
                                "estimated offset (safemav.mavlink.clock)")

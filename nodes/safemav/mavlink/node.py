@@ -66,7 +66,13 @@ from .link import MavLink, mavlink
 FCU_ATTITUDE = "/fcu/attitude"        # geometry_msgs/QuaternionStamped, q_WB (ENU/FLU), ~50 Hz
 SRV_OFFBOARD = "/fcu/offboard"        # std_srvs/SetBool: true → OFFBOARD, false → AUTO.LOITER
 
-_MAX_DRAIN = 2000          # messages handled per wake-up (the rest on the next one)
+# Messages handled per wake-up of the node thread; the rest after the other ready callbacks.
+_MAX_DRAIN = 8
+# Sensor streams published straight from the receive thread (rcl publishers are thread-safe), so the
+# 400 Hz IMU path does not wait for an executor cycle.  Their counters are registered up front and
+# written only by the receive thread.
+_FAST_TYPES = ("HIGHRES_IMU", "ATTITUDE_QUATERNION")
+_FAST_COUNTERS = ("imu_published", "rejected_imu", "rejected_attitude", "fast_path_errors")
 _EVENTS_PER_S = 10         # STATUSTEXT / error events published per second at most
 
 
@@ -106,6 +112,8 @@ class MavlinkNode(SafemavNode):
         self.create_service(Arm, topics.SRV_ARM, self._srv_arm, callback_group=self._srv_group)
         self.create_service(SetBool, SRV_OFFBOARD, self._srv_offboard, callback_group=self._srv_group)
 
+        for k in _FAST_COUNTERS:
+            self.diag.count(k, 0)
         self._gc = self.create_guard_condition(self._drain)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0 / p.stream_rate_hz, self._keepalive)          # graph clock (sim time aware)
@@ -126,7 +134,17 @@ class MavlinkNode(SafemavNode):
 
     # ================================================================== receive side (link thread)
     def _rx_message(self, msg, t_mono: float) -> None:
-        self._q.put(("msg", msg, t_mono, self.get_clock().now()))
+        rx_time = self.get_clock().now()
+        if self.p.imu_fast_path:
+            try:
+                mtype = msg.get_type()
+                if mtype in _FAST_TYPES and msg.get_srcSystem() == self.p.target_system:
+                    self._handlers[mtype](self, msg, t_mono, rx_time)
+                    return
+            except Exception:
+                self.diag.count("fast_path_errors")
+                return
+        self._q.put(("msg", msg, t_mono, rx_time))
         self._gc.trigger()
 
     def _rx_error(self, kind: str, detail: str) -> None:

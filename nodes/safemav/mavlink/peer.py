@@ -169,10 +169,10 @@ class Px4LikePeer:
             acc[0] = (k % 65536) * 1e-3
         t_us = int(round(k * 1e6 / self.imu_rate_hz))   # FCU clock: exact rate, independent of jitter
         g = self.gyro_frd
+        if self.tag_imu:   # stamped just before sending: latencies err on the long side
+            self.imu_send_times[k % 65536] = time.monotonic()
         self.send("highres_imu", t_us, acc[0], acc[1], acc[2], g[0], g[1], g[2], 0.2, 0.0, 0.4,
                   1013.0, 0.0, 10.0, 35.0, 0x1FFF)
-        if self.tag_imu:
-            self.imu_send_times[k % 65536] = time.monotonic()
         self.imu_sent += 1
 
     def _send_heartbeat(self) -> None:
