@@ -55,7 +55,8 @@ class GroundLink:
         self._hb_thread = None
         if role == "gcs" and heartbeat_hz > 0:
             self._hb_pub = self.z.declare_publisher(core.key(self.prefix, "gcs/heartbeat"),
-                                                    congestion_control=zenoh.CongestionControl.DROP, express=True)
+                                                    congestion_control=zenoh.CongestionControl.DROP, express=True,
+                                                    allowed_destination=zenoh.Locality.REMOTE)
             self._hb_thread = threading.Thread(target=self._heartbeat_loop, args=(1.0 / heartbeat_hz,),
                                                name="gcs-heartbeat", daemon=True)
             self._hb_thread.start()
