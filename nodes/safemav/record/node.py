@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib
 import re
+import threading
 import time
 from pathlib import Path
 
@@ -69,6 +70,7 @@ class RecorderNode(SafemavNode):
         self.exclude_re = [re.compile(t[1:]) for t in ex if t.startswith("~")]
         self.output = p.path or default_output()
         self.bag = BagWriter(self.output, WriterConfig.from_params(p))
+        self._lock = threading.Lock()  # the writer is not thread-safe (multi-threaded executors)
         self.subs: dict[str, object] = {}
         self.failed: dict[str, str] = {}  # topic -> why it is not recorded
         self.closed = False
@@ -140,30 +142,36 @@ class RecorderNode(SafemavNode):
         holder: list = []
 
         steady = time.monotonic_ns
+        lock = self._lock
 
         def on_message(data: bytes, topic=topic):
             try:
-                pub_ns = (stamp(data) if stamped else None) or None
-                # before the first /clock a sim-time node reads 0: use the stamp then
-                log_ns = clock.now().nanoseconds or pub_ns or 0
-                bag.write(topic, data, log_ns, pub_ns, steady())
-                # take what else is queued on this subscription now: one executor round trip per
-                # burst instead of per message (the executor's per-message overhead dominates)
-                if batch and holder:
-                    sub = holder[0]
-                    with sub.handle:
-                        for _ in range(batch):
-                            got = sub.handle.take_message(cls, True)
-                            if got is None:
-                                break
-                            data = got[0]
-                            pub_ns = (stamp(data) if stamped else None) or None
-                            bag.write(topic, data, clock.now().nanoseconds or pub_ns or 0, pub_ns, steady())
+                with lock:
+                    if not self.closed:
+                        write(data, topic)
             except Exception as e:  # a bad message or a full disk must not kill the node
                 self.diag.count("write_errors")
                 if self.diag.counters["write_errors"] == 1:
                     self.diag.event(ERROR, f"write failed on {topic}: {e!r}")
                     self.diag.status(ERROR, f"write failed: {e!r}")
+
+        def write(data: bytes, topic: str):
+            pub_ns = (stamp(data) if stamped else None) or None
+            # before the first /clock a sim-time node reads 0: use the stamp then
+            log_ns = clock.now().nanoseconds or pub_ns or 0
+            bag.write(topic, data, log_ns, pub_ns, steady())
+            # take what else is queued on this subscription now: one executor round trip per
+            # burst instead of per message (the executor's per-message overhead dominates)
+            if batch and holder:
+                sub = holder[0]
+                with sub.handle:
+                    for _ in range(batch):
+                        got = sub.handle.take_message(cls, True)
+                        if got is None:
+                            break
+                        data = got[0]
+                        pub_ns = (stamp(data) if stamped else None) or None
+                        bag.write(topic, data, clock.now().nanoseconds or pub_ns or 0, pub_ns, steady())
 
         self.subs[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
         holder.append(self.subs[topic])
@@ -174,8 +182,9 @@ class RecorderNode(SafemavNode):
         if self.closed:
             return
         try:
-            if self.bag.tick(time.monotonic_ns()):
-                self.diag.set("chunks", self.bag.chunks)
+            with self._lock:
+                if self.bag.tick(time.monotonic_ns()):
+                    self.diag.set("chunks", self.bag.chunks)
         except Exception as e:
             self.diag.count("write_errors")
             self.diag.status(ERROR, f"flush failed: {e!r}")
@@ -187,15 +196,16 @@ class RecorderNode(SafemavNode):
 
     def close(self) -> list[Path]:
         """Stop recording and finish the files (summary, indexes, footer). Idempotent."""
-        if self.closed:
-            return list(self.bag.files)
-        self.closed = True
+        with self._lock:
+            if self.closed:
+                return list(self.bag.files)
+            self.closed = True
+            files = self.bag.close()
         for sub in self.subs.values():
             try:
                 self.destroy_subscription(sub)
             except Exception:
                 pass
-        files = self.bag.close()
         self.get_logger().info(f"recorded {self.bag.messages} messages on {len(self.bag.topics)} topics "
                                f"into {', '.join(map(str, files))}")
         return files
