@@ -154,7 +154,7 @@ def test_pose_dropout_degrades_then_recovers():
     assert np.all(np.diff(log.sig_r[during]) > 0)
     assert log.e_r[during].max() < 3e-2
     assert np.all(log.e_r[during] < 3 * log.sig_r[during] + 2e-3)
-    assert rms(log.e_r[log.t > t1 + 0.5]) < 5e-3
+    assert rms(log.e_rV[log.t > t1 + 0.5]) < 0.7 * math.sqrt(3) * P0.pose.sigma_r_m
 
 
 def test_long_dropout_is_lost_then_reinitialises():
@@ -281,6 +281,13 @@ def test_initialisation_while_moving_and_static():
     assert np.all(np.abs(e.b_g - bg) < 3 * sig) and np.linalg.norm(e.b_g - bg) < 0.5 * np.linalg.norm(bg)
     # S_r_V is not observable without rotation: only the tracked point V is accurate
     assert np.all(log.status == "ok") and rms(log.e_rV) < 0.7 * math.sqrt(3) * P0.pose.sigma_r_m
+    # with the calibration states fixed (known offset) the body frame is as good as V
+    fixed = build(EstimationParams, {"init.estimate_calibration": (False, "test")})
+    f, log, _ = fly(still, Eskf(fixed), log_from=2.0)
+    assert np.all(log.status == "ok") and rms(log.e_r) < 0.7 * math.sqrt(3) * P0.pose.sigma_r_m
+    e = f.output(still.t_imu[-1])
+    assert np.array_equal(e.r_SV, np.zeros(3)) and np.array_equal(e.q_SV, [0.0, 0.0, 0.0, 1.0])
+    assert np.all(e.P[15:21, :] == 0.0)
 
 
 def test_mocap_frame_jump_reinitialises_after_consecutive_outliers():

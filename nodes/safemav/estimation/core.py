@@ -471,6 +471,8 @@ class Eskf:
             Pn[9:12, 9:12] = np.eye(3) * p.init.sigma_bg_rps ** 2
             Pn[12:15, 12:15] = np.eye(3) * p.init.sigma_ba_mps2 ** 2
             P_cal = np.diag([p.init.sigma_r_SV_m ** 2] * 3 + [p.init.sigma_theta_SV_rad ** 2] * 3)
+            if not p.init.estimate_calibration:
+                P_cal = np.zeros((6, 6))   # zero covariance: zero gain, the states stay fixed
             Pn[15:21, 15:21] = P_cal
         # [dr; dtheta; dr_SV; dtheta_SV] = J [n_r; n_q; dr_SV; dtheta_SV] (see module docs)
         C_SV = quat.to_matrix(q_SV)

@@ -70,8 +70,12 @@ class InitParams:
                                 doc="initial gyro bias sigma (after the PX4 start-up calibration)")
     sigma_ba_mps2: float = param(5.0e-2, gt=0, hi=10, unit="m/s^2", assumed=True,
                                  doc="initial accelerometer bias sigma")
-    sigma_r_SV_m: float = param(2.0e-2, gt=0, hi=10, unit="m", assumed=True,
-                                doc="initial sigma of the calibration position S_r_V")
+    estimate_calibration: bool = param(True, doc="estimate S_r_V, q_SV (thesis); false keeps them at"
+                                                   " extrinsics.r_SV_m / q_SV (zero covariance)")
+    sigma_r_SV_m: float = param(1.0e-2, gt=0, hi=10, unit="m", assumed=True,
+                                doc="initial sigma of the calibration position S_r_V (offset known from"
+                                    " CAD to ~1 cm); without rotation S_r_V is not observable and its"
+                                    " estimate wanders within about this sigma")
     sigma_theta_SV_rad: float = param(3.0e-2, gt=0, hi=3, unit="rad", assumed=True,
                                       doc="initial sigma of the calibration orientation q_SV")
     max_pair_dt_s: float = param(0.1, gt=0, hi=10, unit="s", assumed=True,
