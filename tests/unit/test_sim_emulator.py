@@ -298,3 +298,28 @@ def test_failing_tick_hook_does_not_stop_the_emulator():
     for _ in range(20):
         emu.tick()
     assert emu.stats["on_tick_errors"] == 20 and emu.t == pytest.approx(0.2)
+
+
+def test_position_target_in_ned_flies_to_the_enu_point():
+    plant = Plant()
+    emu = Px4Emulator(plant, udp=None, bind=None)
+    tx = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    mask = 0b0000_1001_1111_1000                   # position + yaw only (vel, acc, yaw rate ignored)
+
+    def sp():
+        return tx.set_position_target_local_ned_encode(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, mask,
+                                                       1.0, 2.0, -1.5, 0, 0, 0, 0, 0, 0, 0.0, 0).pack(tx)
+    for _ in range(10):
+        emu.handle_datagram(sp())
+        emu.tick()
+    arm = tx.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(tx)
+    mode = tx.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, MAIN_OFFBOARD, 0, 0, 0, 0, 0).pack(tx)
+    emu.handle_datagram(mode)
+    emu.handle_datagram(arm)
+    assert emu.fcu.armed and emu.fcu.mode_name == "OFFBOARD"
+    while plant.t < 10.0:
+        emu.handle_datagram(sp())
+        emu.tick()
+    s = plant.state
+    np.testing.assert_allclose(s.r_WB, [2.0, 1.0, 1.5], atol=0.05)   # NED (1, 2, -1.5) = ENU (2, 1, 1.5)
+    assert quat.yaw(s.q_WB) == pytest.approx(math.pi / 2, abs=0.05)  # NED yaw 0 (north) = ENU yaw 90 deg

@@ -410,11 +410,15 @@ class FlightStack:
         d_y = self._Apinv[:, 2] * M[2] / dfdc
         u = c0 + d_rp + d_y
         if u.max() > hi or u.min() < lo:
-            # 1) shrink yaw
-            for k in (0.5, 0.25, 0.0):
-                u = c0 + d_rp + k * d_y
-                if u.max() <= hi and u.min() >= lo:
-                    break
+            # 1) shrink yaw to the largest share that fits (PX4 mixer: yaw gives way first)
+            base = c0 + d_rp
+            k = 1.0
+            for i in range(6):
+                if d_y[i] > 1e-12:
+                    k = min(k, (hi - base[i]) / d_y[i])
+                elif d_y[i] < -1e-12:
+                    k = min(k, (lo - base[i]) / d_y[i])
+            u = base + max(k, 0.0) * d_y
             # 2) shift collective to fit roll/pitch (airmode), 3) scale roll/pitch
             if u.max() > hi or u.min() < lo:
                 span = u.max() - u.min()
