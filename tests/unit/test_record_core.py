@@ -134,12 +134,20 @@ def test_split_by_size_and_duration_keeps_every_message(tmp_path):
     msgs = [m for f in files for m in _read(f)]
     assert _decoded(msgs) == _expected(order)
     w = _writer(tmp_path / "d", split_duration_s=0.25, compression="lz4")
-    _write(w, 400)  # 1 s of data
+    order = _write(w, 400)  # 1 s of data
     files = w.close()
     assert [f.name for f in files] == [f"d_{i}.mcap" for i in range(4)]
     for f in files:
         ts = [t for _, t, _ in _read(f)]
         assert ts[-1] - ts[0] < 0.25e9
+    # the directory is a rosbag2 bag (metadata.yaml): rosbags reads all splits as one bag
+    from rosbags.highlevel import AnyReader
+    with AnyReader([tmp_path / "d"]) as r:
+        assert r.message_count == 800
+        got = [(c.topic, r.deserialize(raw, c.msgtype)) for c, _, raw in r.messages()]
+    assert [t for t, _ in got] == [t for t, _ in order]
+    assert [m.pose.pose.position.x for t, m in got if t == "/odometry"] == \
+        [make_message("/odometry", k).pose.pose.position.x for k in range(400)]
 
 
 def test_chunk_is_written_when_it_gets_old(tmp_path):

@@ -97,6 +97,7 @@ class BagWriter:
         self.name = path.stem if self.single else (path.name or "bag")
         self.dir.mkdir(parents=True, exist_ok=True)
         self.files: list[Path] = []
+        self.file_stats: list[dict] = []   # per file: messages, start_ns, end_ns
         self.topics: dict[str, TopicInfo] = {}
         self.messages = 0
         self.chunks = 0
@@ -125,6 +126,7 @@ class BagWriter:
                          compression=_COMPRESSION[self.cfg.compression])
         self._w.start(profile=PROFILE, library=LIBRARY)
         self.files.append(path)
+        self.file_stats.append({"messages": 0, "start_ns": None, "end_ns": None})
         self._schema_ids.clear()
         self._channel_ids.clear()
         self._chunk_first_ns = None
@@ -180,6 +182,10 @@ class BagWriter:
         self._w.add_message(cid, log_time=int(log_ns), data=data,
                             publish_time=int(log_ns if publish_ns is None else publish_ns), sequence=seq)
         self.messages += 1
+        fs = self.file_stats[-1]
+        fs["messages"] += 1
+        fs["start_ns"] = log_ns if fs["start_ns"] is None else min(fs["start_ns"], log_ns)
+        fs["end_ns"] = log_ns if fs["end_ns"] is None else max(fs["end_ns"], log_ns)
         self.topics[topic].count += 1
         if self._f.pos != before:  # the writer closed a full chunk
             self._chunk_done()
@@ -218,7 +224,44 @@ class BagWriter:
         if self._chunk_first_ns is not None:
             self.chunks += 1
         self._finish_file()
+        if not self.single:
+            import yaml
+            (self.dir / "metadata.yaml").write_text(yaml.safe_dump(self.rosbag2_metadata(), sort_keys=False))
         return list(self.files)
+
+    def rosbag2_metadata(self) -> dict:
+        """rosbag2's ``metadata.yaml`` content (version 9) describing the files written so far."""
+        from .schema import parse_qos_profiles
+        starts = [f["start_ns"] for f in self.file_stats if f["start_ns"] is not None]
+        ends = [f["end_ns"] for f in self.file_stats if f["end_ns"] is not None]
+        t0 = min(starts) if starts else 0
+        t1 = max(ends) if ends else 0
+
+        def qos(text):
+            out = []
+            for q in parse_qos_profiles(text):
+                inf = {"sec": 2147483647, "nsec": 4294967295}
+                out.append({"history": q.get("history", 1), "depth": q.get("depth", 0),
+                            "reliability": q.get("reliability", 1), "durability": q.get("durability", 2),
+                            "deadline": dict(inf), "lifespan": dict(inf), "liveliness": q.get("liveliness", 1),
+                            "liveliness_lease_duration": dict(inf), "avoid_ros_namespace_conventions": False})
+            return out
+        return {"rosbag2_bagfile_information": {
+            "version": 9, "storage_identifier": "mcap",
+            "duration": {"nanoseconds": t1 - t0},
+            "starting_time": {"nanoseconds_since_epoch": t0},
+            "message_count": self.messages,
+            "topics_with_message_count": [
+                {"topic_metadata": {"name": i.topic, "type": i.type_name, "serialization_format": "cdr",
+                                    "offered_qos_profiles": qos(i.qos_yaml), "type_description_hash": ""},
+                 "message_count": i.count} for i in self.topics.values()],
+            "compression_format": "", "compression_mode": "",
+            "relative_file_paths": [f.name for f in self.files],
+            "files": [{"path": f.name,
+                       "starting_time": {"nanoseconds_since_epoch": st["start_ns"] or 0},
+                       "duration": {"nanoseconds": (st["end_ns"] or 0) - (st["start_ns"] or 0)},
+                       "message_count": st["messages"]} for f, st in zip(self.files, self.file_stats)],
+            "custom_data": {}, "ros_distro": "jazzy"}}
 
 
 # ============================================================================ recovery
