@@ -1,8 +1,8 @@
 """Benchmark of the estimation core: ``bench('estimation')``.
 
 Times every call of ``Eskf.propagate`` (400 Hz IMU) and ``Eskf.update_pose`` (100 Hz mocap, on time)
-on a simulated flight, the delayed-pose path (30 ms latency: restore + re-propagate + re-fuse), and
-``output``.  Baseline measured in the same run: the same propagate/update math in plain numpy
+on a simulated flight, the delayed-pose path (restore + re-propagate + re-fuse) for 8 ms latency with
+stamps between IMU samples (the simulator's mocap), 30 ms and ~0.95 buffer_s latency, and ``output``.  Baseline measured in the same run: the same propagate/update math in plain numpy
 (dense 21x21 products, no numba), called on the same data.
 """
 from __future__ import annotations
@@ -152,6 +152,8 @@ def bench(name: str = "estimation", quick: bool = False) -> dict:
     f, t_prop, t_upd, t_out = _run(fl, p, 0.0)
     fl_late = make_flight(duration, p, seed=1, latency_s=0.03)
     _, _, t_late, _ = _run(fl_late, p, 0.03)
+    fl_8 = make_flight(duration, p, seed=1, latency_s=0.008, pose_offset_s=0.0013)  # the simulator's
+    _, _, t_8, _ = _run(fl_8, p, 0.008)
     worst = 0.95 * p.pose.buffer_s                        # near the oldest replayable stamp
     fl_worst = make_flight(min(duration, 5.0), p, seed=1, latency_s=worst)
     _, _, t_worst, _ = _run(fl_worst, p, worst)
@@ -163,6 +165,7 @@ def bench(name: str = "estimation", quick: bool = False) -> dict:
         "median_ms": prop["median_ms"], "p99_ms": prop["p99_ms"], "n": prop["n"],
         "propagate": prop,
         "update": upd,
+        "update_delayed_8ms_offset": _stats(t_8[2:]),
         "update_delayed_30ms": _stats(t_late[2:]),
         f"update_delayed_{round(worst * 1000)}ms": _stats(t_worst[2:]),
         "output": _stats(t_out),
