@@ -166,6 +166,30 @@ def test_no_imu_sample_lost_after_an_executor_stall(rig, ros):
     assert ros.spin_until(lambda: len(rig.imu) - n0 >= s1 - s0, 3), (len(rig.imu) - n0, s1 - s0)
 
 
+def test_sim_time_stamps_and_freshness_follow_clock(rig, ros):
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+    node, peer = rig.start({"use_sim_time": True, "output_mode": "motors"})
+    pub = rig.probe.create_publisher(Clock, "/clock", 10)
+    t_sim = 1000.0
+    for _ in range(30):
+        pub.publish(Clock(clock=Time(sec=int(t_sim))))
+        ros.spin_for(0.02)
+    n = len(rig.imu)
+    assert ros.spin_until(lambda: len(rig.imu) > n + 20, 5)
+    assert rig.imu[-1].header.stamp.sec == 1000          # graph (sim) time, not wall time
+    # a setpoint stamped in sim time is fresh; one stamped in wall time is "from the future"
+    m = MotorCommands()
+    m.header.stamp = Time(sec=1000, nanosec=0)
+    m.thrust_n = [1.0] * 6
+    rig.pub_mot.publish(m)
+    assert ros.spin_until(lambda: peer.snapshot("actuator_targets"), 5)
+    assert peer.snapshot("actuator_targets")[0].msg.time_usec == 1_000_000_000
+    m.header.stamp = rig.now().to_msg()      # the probe has no sim time: a wall-clock stamp
+    rig.pub_mot.publish(m)
+    assert ros.spin_until(lambda: node.diag.counters.get("setpoints_future", 0) == 1, 5)
+
+
 def test_battery_and_fcu_state(rig, ros):
     node, peer = rig.start(voltage_v=15.6)
     assert ros.spin_until(lambda: rig.bat and any(s.mode == "POSCTL" for s in rig.state), 5)

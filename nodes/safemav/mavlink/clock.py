@@ -8,7 +8,8 @@ PX4 stamps HIGHRES_IMU with its own boot time (``time_usec``).  Stamping at rece
                    as PX4 SITL in lockstep does);
 * ``fcu_offset`` — ``time_usec + offset``, the offset being the smallest ``rx_time - time_usec``
                    over a sliding window (the least-delayed sample bounds the transport delay), so
-                   stamps stay monotonic and jitter-free; a jump of the FCU clock (reboot) resets it.
+                   stamps stay monotonic and jitter-free; a jump of the FCU clock (reboot) or of the
+                   graph clock (sim time starting) by more than ``reset_jump_s`` resets it.
 """
 from __future__ import annotations
 
@@ -25,6 +26,8 @@ class FcuClock:
         self.window = deque(maxlen=window)
         self.reset_jump_s = reset_jump_s
         self._last_fcu = None
+        self._min = 0.0
+        self._n_since_min_scan = 0
         self.resets = 0
 
     def stamp(self, fcu_time_s: float, rx_time_s: float) -> float:
@@ -32,9 +35,18 @@ class FcuClock:
             return rx_time_s
         if self.mode == "fcu":
             return fcu_time_s
-        if self._last_fcu is not None and abs(fcu_time_s - self._last_fcu) > self.reset_jump_s:
+        offset = rx_time_s - fcu_time_s
+        fcu_jump = self._last_fcu is not None and abs(fcu_time_s - self._last_fcu) > self.reset_jump_s
+        # the graph clock jumped (sim time started, /clock reset) or the FCU rebooted: start again
+        graph_jump = bool(self.window) and abs(offset - self._min) > self.reset_jump_s
+        if fcu_jump or graph_jump:
             self.window.clear()
             self.resets += 1
         self._last_fcu = fcu_time_s
-        self.window.append(rx_time_s - fcu_time_s)
-        return fcu_time_s + min(self.window)
+        self.window.append(offset)
+        self._min = offset if len(self.window) == 1 or offset < self._min else self._min
+        if len(self.window) == self.window.maxlen and self._n_since_min_scan >= self.window.maxlen // 4:
+            self._min = min(self.window)          # let the oldest minimum age out of the window
+            self._n_since_min_scan = 0
+        self._n_since_min_scan += 1
+        return fcu_time_s + self._min

@@ -60,6 +60,7 @@ from safemav.common.rosnode import (ERROR, OK, QOS_LATCHED, QOS_STREAM, WARN, Sa
                                     stamp_to_s, s_to_stamp)
 
 from . import core as C
+from .clock import FcuClock
 from .link import MavLink, mavlink
 
 # Not (yet) in safemav.common.topics: owned by this node.
@@ -89,6 +90,7 @@ class MavlinkNode(SafemavNode):
         self.voltage = C.VoltageFilter(p.voltage_filter_tau_s, p.voltage_min_v, p.voltage_max_v,
                                        p.battery_timeout_s, p.nominal_voltage_v)
         self.imu_rate = C.RateEstimator()
+        self._fcu_clock = FcuClock(p.imu_stamp)
         self._futures: dict[int, Future] = {}
         self.armed = False
         self.custom_mode = 0
@@ -207,9 +209,6 @@ class MavlinkNode(SafemavNode):
             return
         self.imu_rate.update(msg.time_usec * 1e-6)
         m = Imu()
-        if getattr(self, "_fcu_clock", None) is None:
-            from .clock import FcuClock
-            self._fcu_clock = FcuClock(self.p.imu_stamp)
         m.header.stamp = s_to_stamp(self._fcu_clock.stamp(msg.time_usec * 1e-6, rx_time.nanoseconds * 1e-9))
         m.header.frame_id = self.p.imu_frame_id
         n = self.p.imu_noise
