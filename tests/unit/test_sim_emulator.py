@@ -167,11 +167,13 @@ def test_heartbeat_identity_and_imu_frames(link):
     bat = client.wait("BATTERY_STATUS")
     assert sum(v for v in bat.voltages if v != 65535) / 1000 == pytest.approx(emu.plant.battery().voltage_v, abs=0.3)
     client.wait("SYS_STATUS")
-    # IMU at ~400 Hz of sim time
-    n0, t0 = len(client.msgs["HIGHRES_IMU"]), emu.t
-    time.sleep(0.5)
-    rate = (len(client.msgs["HIGHRES_IMU"]) - n0) / (emu.t - t0)
-    assert 330 < rate < 470
+    # IMU at 400 Hz of sim time: count stamps in a 0.5 s window of sim time
+    t0 = client.wait("HIGHRES_IMU").time_usec
+    client.wait("HIGHRES_IMU", lambda m: m.time_usec > t0 + 600_000)
+    with client.lock:
+        stamps = [m.time_usec for m in client.msgs["HIGHRES_IMU"] if t0 < m.time_usec <= t0 + 500_000]
+    assert 195 <= len(stamps) <= 201
+    assert np.all(np.diff(stamps) > 0)
 
 
 def test_px4_offboard_rules_and_failsafe(link):
@@ -194,14 +196,14 @@ def test_px4_offboard_rules_and_failsafe(link):
         client.wait("LOCAL_POSITION_NED", lambda m: m.z < -1.0, timeout=20)   # climbing (NED z up = -)
         # in the air: disarm is refused
         assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == mavlink.MAV_RESULT_DENIED
-        t_stop = emu.t
     # stream stopped: within 0.5 s (+1 tick) leave OFFBOARD and land
     client.wait("STATUSTEXT", lambda m: "offboard lost" in m.text, timeout=10)
     hb = client.wait("HEARTBEAT", lambda m: (m.custom_mode >> 16) & 0xFF == MAIN_AUTO
                      and (m.custom_mode >> 24) & 0xFF == SUB_LAND)
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     t_fs = next(i.t for i in ticks if i.mode == "LAND")
-    assert 0.45 <= t_fs - t_stop <= 0.62
+    t_last = emu.fcu.setpoint.t                          # sim time of the last setpoint received
+    assert 0.5 <= t_fs - t_last <= 0.5 + 0.021           # COM_OF_LOSS_T, to the 10 ms tick
     assert emu.stats["lockstep_timeouts"] > 0
     # lands and disarms by itself
     client.clear("HEARTBEAT")

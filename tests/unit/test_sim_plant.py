@@ -310,3 +310,21 @@ def test_params_validation_rejects_unphysical_inertia_and_fast_reversal():
         build(PlantParams, {"motors.tau_reverse_s": (0.01, "t.yaml")})
     with pytest.raises(ValueError):
         Plant().step(DT, np.zeros(5))
+
+
+def test_bad_inputs_do_not_corrupt_the_state():
+    p = airborne()
+    for _ in range(200):
+        p.step(DT, np.full(6, 0.6))
+    cmd = np.full(6, 0.6)
+    cmd[2] = np.nan
+    cmd[4] = np.inf                                   # clipped to full throttle
+    for _ in range(50):
+        p.step(DT, cmd)
+    s = p.state
+    assert np.all(np.isfinite(np.r_[s.r_WB, s.q_WB, s.v_WB, s.w_B, s.omega, s.f]))
+    assert abs(s.omega[2]) < abs(s.omega[0])          # NaN -> motor command 0 (spinning down)
+    with pytest.raises(ValueError):
+        p.set_state(r_WB=[0, np.nan, 1])
+    with pytest.raises(ValueError):
+        p.step(0.0, np.zeros(6))
