@@ -549,14 +549,15 @@ class MavlinkNode(SafemavNode):
     def _event(self, level, text: str) -> None:
         """Like ``Diagnostics.event``, with one logger call site per severity: rclpy 7.1.6 raises
         "Logger severity cannot be changed between calls" when one call site logs at two levels."""
-        if level == OK:
+        li = level[0] if isinstance(level, (bytes, bytearray)) else int(level)   # byte or int levels
+        if li == 0:
             self.get_logger().info(text)
-        elif level == WARN:
+        elif li == 1:
             self.get_logger().warning(text)
         else:
             self.get_logger().error(text)
         self.diag.count("events")
-        st = DiagnosticStatus(level=level, name=f"{self.get_name()}/event", message=text, hardware_id="safemav")
+        st = DiagnosticStatus(level=bytes([li]), name=f"{self.get_name()}/event", message=text, hardware_id="safemav")
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.diag.pub.publish(arr)
