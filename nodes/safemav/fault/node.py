@@ -34,6 +34,7 @@ class FaultNode(SafemavNode):
         self.core = HealthEkf(self.p)
         self.f_ref = np.zeros(6)
         self.t_ref = -1e9
+        self.history: list = []     # (stamp, f_ref): the command in force at an IMU stamp is looked up
         self.bias = np.zeros(3)
         self.t_last = None
         self.last_gyro = {}
@@ -48,8 +49,12 @@ class FaultNode(SafemavNode):
         if f.shape != (6,) or not finite(f):
             self.diag.count("rejected_commands")
             return
+        t = stamp_to_s(m.header.stamp)
+        self.history.append((t, f))
+        if len(self.history) > 16:
+            self.history.pop(0)
         self.f_ref = f
-        self.t_ref = stamp_to_s(m.header.stamp)
+        self.t_ref = t
 
     def _on_odom(self, m: Odometry) -> None:
         g = self.last_gyro.get((m.header.stamp.sec, m.header.stamp.nanosec))
@@ -60,6 +65,13 @@ class FaultNode(SafemavNode):
         if finite(b):
             k = min(1.0, (1.0 / 400.0) / self.p.bias_filter_s)
             self.bias += k * (b - self.bias)
+
+    def _command_at(self, t: float):
+        """The newest reference thrusts stamped before t (a command acts after its stamp)."""
+        for tc, f in reversed(self.history):
+            if tc < t:
+                return f, tc
+        return self.f_ref, self.t_ref
 
     def _on_imu(self, m: Imu) -> None:
         t = stamp_to_s(m.header.stamp)
@@ -72,9 +84,10 @@ class FaultNode(SafemavNode):
             self.t_last = t
             return
         dt, self.t_last = t - self.t_last, t
-        if t - self.t_ref > self.p.command_timeout_s or not np.any(np.abs(self.f_ref) > 0):
+        f_ref, t_ref = self._command_at(t)
+        if t - t_ref > self.p.command_timeout_s or not np.any(np.abs(f_ref) > 0):
             return                      # motors not commanded (on the ground / disarmed): nothing to learn
-        est = self.core.step(dt, self.f_ref, g - self.bias, m.linear_acceleration.z)
+        est = self.core.step(dt, f_ref, g - self.bias, m.linear_acceleration.z)
         if est.rejected:
             self.diag.count("rejected_imu")
             return

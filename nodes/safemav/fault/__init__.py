@@ -1,0 +1,1 @@
+"""Motor-health EKF (thesis 4.7)."""

@@ -1,0 +1,269 @@
+"""Motor-health EKF (thesis 4.7, eq 4.10-4.12, Table 4.1).
+
+The effective thrust of motor i is L(h_i) f_i with L(h) = 1.05 / (1 + exp(-h)); an EKF at
+400 Hz estimates x = [w_B, f, h] from the commanded thrusts f_ref (from the allocation), the
+bias-corrected gyro and the body-z specific force (T ~ m a_z).  Motor i is declared failed
+when L(h_i + 3 sigma_i) < 0.5 (sigma_i from P) for ``confirm_steps`` consecutive steps; from
+then on the reduced model f_i^r = f_i = 0 (states pinned, covariance rows zeroed -- the model
+reduction of Simon 2010) keeps estimating the other motors.
+
+Robustness additions (the thesis lists false-alarm robustness as future work):
+  * direction-aware model: each motor's moment coefficient follows the sign of its thrust
+    (k_M^+ / k_M^-), and while a motor reverses (its reference changed sign less than
+    ``reversal_hold_s`` ago) the thrust model uses the slower ``tau_f_reversal`` and a large
+    ``sigma_f_reversal``: a reversal transient is explained by the thrust state, not by h;
+  * the yaw axis, whose model is the least reliable (k_M, J_z, rotor reaction torques), gets
+    its own, larger angular-acceleration noise ``sigma_w_yaw``;
+  * Huber-type innovation gating: a scalar innovation beyond ``gate_sigma`` standard
+    deviations has bounded influence (IMU spikes, vibration bursts) but is not discarded, so
+    a persistent failure signature still gets through;
+  * the failure must hold for ``confirm_steps`` consecutive steps, counted only while the motor
+    is commanded at least ``detect_min_thrust_n`` (near zero thrust L is ill-conditioned);
+  * slow external-torque states d_B (3, Gauss-Markov, tau_d = 30 s) absorb CoM offsets and
+    slowly varying model errors, so they do not bias the health states;
+  * h is clamped to [h_min, h_max] so the logistic never becomes flat (stuck estimates).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from safemav.common import vehicle as veh
+from safemav.common.params import param, section
+from safemav.common.vehicle import N_MOTORS, Vehicle
+
+from . import ekf as K
+
+
+@dataclass(frozen=True)
+class FaultParams:
+    vehicle: Vehicle = section(Vehicle)
+    # Table 4.1
+    sigma_w: float = param(1.0, gt=0, unit="rad/(s sqrt(Hz))", assumed=True,
+                           doc="roll/pitch angular rate model noise density (Table 4.1: 3.16; see module doc)")
+    sigma_f: float = param(4.0, gt=0, unit="N/sqrt(Hz)", assumed=True,
+                           doc="thrust model noise density on df/dt (Table 4.1: 0.94; see module doc)")
+    tau_f: float = param(0.01, gt=0, hi=1.0, unit="s", doc="thrust model time constant")
+    sigma_h: float = param(1.0, gt=0, unit="1/sqrt(Hz)", assumed=True,
+                           doc="health model noise density (Table 4.1: 0.31; see module doc)")
+    tau_h: float = param(5.0, gt=0, hi=100.0, unit="s", assumed=True,
+                         doc="health model time constant (Table 4.1: 0.3; see module doc)")
+    h_bar: float = param(2.99, doc="health attraction point, L(h_bar) ~ 1")
+    sigma_gyro: float = param(0.01, gt=0, unit="rad/s", doc="angular rate measurement noise")
+    sigma_T: float = param(0.1, gt=0, unit="N", doc="collective thrust measurement noise")
+    # detection rule (thesis 4.7)
+    L_max: float = param(1.05, gt=1.0, hi=2.0, doc="scale of the logistic L(h) = L_max/(1+e^-h)")
+    fail_threshold: float = param(0.5, gt=0, lt=1.0, doc="failed when L(h + n sigma) < this")
+    n_sigma: float = param(3.0, lo=0, hi=10, doc="sigmas added to h in the failure test")
+    confirm_steps: int = param(10, lo=1, hi=400, assumed=True, doc="consecutive steps the test must hold")
+    max_failures: int = param(1, lo=0, hi=6, assumed=True,
+                              doc="failures declared at most (the strategies of 4.6 handle one)")
+    detect_min_thrust_n: float = param(1.0, lo=0, hi=10.0, assumed=True, unit="N",
+                                       doc="the test only counts while |f_ref| >= this: near zero thrust "
+                                           "the ratio L is ill-conditioned and a stopped motor cannot be told apart")
+    # robustness (not in the thesis)
+    sigma_w_yaw: float = param(3.0, gt=0, assumed=True, unit="rad/(s sqrt(Hz))",
+                               doc="yaw angular rate model noise density (k_M, J_z, rotor torques)")
+    tau_f_reversal: float = param(0.05, gt=0, hi=1.0, assumed=True, unit="s",
+                                  doc="thrust time constant while a motor reverses")
+    sigma_f_reversal: float = param(20.0, gt=0, assumed=True, unit="N/sqrt(Hz)",
+                                    doc="thrust model noise density while a motor reverses")
+    reversal_hold_s: float = param(0.25, lo=0, hi=2.0, assumed=True, unit="s",
+                                   doc="how long after a reference sign change a motor counts as reversing")
+    zero_thrust_n: float = param(0.05, gt=0, hi=1.0, assumed=True, unit="N",
+                                 doc="|f_ref| below this does not define a direction")
+    gate_sigma: float = param(4.0, gt=1.0, assumed=True, doc="Huber gate on normalised innovations")
+    tau_d: float = param(30.0, gt=0, hi=1000.0, assumed=True, unit="s",
+                         doc="time constant of the external-torque (gust, model error) states")
+    sigma_d_xy: float = param(0.03, gt=0, assumed=True, unit="N m/sqrt(Hz)",
+                              doc="noise density of the roll/pitch external torque")
+    sigma_d_z: float = param(0.01, gt=0, assumed=True, unit="N m/sqrt(Hz)",
+                             doc="noise density of the yaw external torque")
+    iterations: int = param(1, lo=1, hi=10, assumed=True,
+                            doc="Gauss-Newton iterations of the measurement update (1 = plain EKF)")
+    h_min: float = param(-6.0, assumed=True)
+    h_max: float = param(3.2, assumed=True, doc="just above h_bar: an update cannot push h into the flat top")
+    # initialisation and input checks
+    sigma_w0: float = param(0.5, gt=0, assumed=True, unit="rad/s")
+    sigma_f0: float = param(1.0, gt=0, assumed=True, unit="N")
+    dt_min_s: float = param(1e-4, gt=0, assumed=True, unit="s")
+    dt_max_s: float = param(0.05, gt=0, assumed=True, unit="s", doc="longer steps are rejected")
+
+    def validate(self):
+        if not self.h_min < self.h_bar < self.h_max:
+            raise ValueError("need h_min < h_bar < h_max")
+        if self.dt_min_s >= self.dt_max_s:
+            raise ValueError("need dt_min_s < dt_max_s")
+
+
+def logistic(h, L_max: float = 1.05):
+    return L_max / (1.0 + np.exp(-np.asarray(h, dtype=float)))
+
+
+@dataclass(frozen=True)
+class HealthEstimate:
+    L: np.ndarray            # (6,) L(h), ~1 healthy, ~0 stopped
+    L_lo: np.ndarray         # (6,) L(h - n sigma)
+    L_hi: np.ndarray         # (6,) L(h + n sigma); failure when < fail_threshold
+    failed: np.ndarray       # (6,) bool, latched
+    newly_failed: list       # motor indices (0-based) declared failed in this step
+    h: np.ndarray            # (6,) health states
+    sigma_h: np.ndarray      # (6,) their standard deviations
+    f: np.ndarray            # (6,) estimated thrust states, N
+    w_B: np.ndarray          # (3,) estimated body rate, rad/s
+    nis: np.ndarray          # (4,) normalised innovations (gyro x, y, z, thrust)
+    rejected: bool = False   # this step's input was invalid; state unchanged
+    n_rejected: int = 0
+    n_gated: int = 0         # total innovations whose influence was limited
+
+
+class HealthEkf:
+    """Stateful health EKF.  ``step`` never raises on bad input (rejects and counts)."""
+
+    def __init__(self, params: FaultParams | None = None):
+        self.params = p = params or FaultParams()
+        v = p.vehicle
+        prop = v.propulsion
+        Ap = veh.allocation_matrix(v.arm_length_m, prop, np.zeros(N_MOTORS, bool))
+        An = veh.allocation_matrix(v.arm_length_m, prop, np.ones(N_MOTORS, bool))
+        self._Apos = np.ascontiguousarray(Ap[:3])
+        self._Aneg = np.ascontiguousarray(An[:3])
+        J = v.inertia_kgm2
+        par = np.zeros(K.NPAR)
+        par[K.K_LMAX], par[K.K_HBAR], par[K.K_TAUH] = p.L_max, p.h_bar, p.tau_h
+        par[K.K_SW], par[K.K_SWZ], par[K.K_SH] = p.sigma_w, p.sigma_w_yaw, p.sigma_h
+        par[K.K_RG], par[K.K_RT] = p.sigma_gyro ** 2, p.sigma_T ** 2
+        par[K.K_MASS] = v.mass_kg
+        par[K.K_JX], par[K.K_JY], par[K.K_JZ] = J
+        par[K.K_GATE], par[K.K_HMIN], par[K.K_HMAX] = p.gate_sigma, p.h_min, p.h_max
+        par[K.K_TAUD], par[K.K_SDXY], par[K.K_SDZ] = p.tau_d, p.sigma_d_xy, p.sigma_d_z
+        par[K.K_NIT] = p.iterations
+        self._par = par
+        self._f_lo = prop.f_min_neg if prop.bidirectional else prop.f_min_pos
+        self._f_hi = prop.f_max_pos
+        self.n_rejected = 0
+        self.n_gated = 0
+        self.n_resets = 0
+        self._y = np.zeros(4)
+        self.reset()
+        # JIT warm-up / cache load here, not in the first 400 Hz tick
+        self.step(0.0025, np.full(N_MOTORS, v.hover_thrust_n / N_MOTORS), np.zeros(3), 9.81)
+        self.n_rejected = 0
+        self.reset()
+
+    # ------------------------------------------------------------------ state handling
+    def reset(self, w_B=None) -> None:
+        """Back to the prior (failures are forgotten too)."""
+        p = self.params
+        self.x = np.zeros(K.NX)
+        if w_B is not None:
+            self.x[:3] = np.asarray(w_B, dtype=float)
+        self.x[K.IH:K.IH + N_MOTORS] = p.h_bar
+        sh0 = p.sigma_h * math.sqrt(p.tau_h / 2.0)  # stationary std of eq 4.11c
+        sd0 = np.array([p.sigma_d_xy, p.sigma_d_xy, p.sigma_d_z]) * math.sqrt(p.tau_d / 2.0)
+        self.P = np.diag(np.r_[np.full(3, p.sigma_w0 ** 2), np.full(6, p.sigma_f0 ** 2), np.full(6, sh0 ** 2),
+                               sd0 ** 2])
+        self._failed = np.zeros(N_MOTORS, dtype=np.bool_)
+        self._count = np.zeros(N_MOTORS, dtype=np.int64)
+        self._last_sign = np.zeros(N_MOTORS)
+        self._rev_timer = np.zeros(N_MOTORS)
+        self._last = None
+        self._fresh = True
+
+    @property
+    def failed(self) -> np.ndarray:
+        return self._failed.copy()
+
+    def set_failed(self, i: int, failed: bool = True) -> None:
+        """Declare motor i failed from outside (e.g. operator); pins it in the reduced model."""
+        i = int(i)
+        if not 0 <= i < N_MOTORS:
+            raise IndexError(f"motor index {i} not in 0..{N_MOTORS - 1}")
+        self._failed[i] = bool(failed)
+        if failed:
+            self.x[K.IF + i] = 0.0
+        else:
+            p = self.params
+            self.x[K.IH + i] = p.h_bar
+            self.P[K.IF + i, K.IF + i] = p.sigma_f0 ** 2
+            self.P[K.IH + i, K.IH + i] = p.sigma_h ** 2 * p.tau_h / 2.0
+            self._count[i] = 0
+
+    # ------------------------------------------------------------------ the tick
+    def _reject(self) -> HealthEstimate:
+        self.n_rejected += 1
+        if self._last is None:
+            est = self._estimate([])
+        else:
+            est = self._last
+        from dataclasses import replace
+        return replace(est, rejected=True, newly_failed=[], n_rejected=self.n_rejected)
+
+    def step(self, dt, f_ref, gyro_B, acc_z) -> HealthEstimate:
+        """One EKF step.
+
+        dt: s since the last step; f_ref (6,): signed reference thrusts N (allocation output);
+        gyro_B (3,): bias-corrected body rate rad/s; acc_z: body-z specific force m/s^2.
+        """
+        p = self.params
+        try:
+            dt = float(dt)
+            acc = float(acc_z)
+            fr = np.asarray(f_ref, dtype=float)
+            gy = np.asarray(gyro_B, dtype=float)
+            ok = (fr.shape == (N_MOTORS,) and gy.shape == (3,) and math.isfinite(dt) and math.isfinite(acc)
+                  and p.dt_min_s <= dt <= p.dt_max_s and np.isfinite(fr).all() and np.isfinite(gy).all())
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            return self._reject()
+        fr = np.clip(fr, self._f_lo, self._f_hi)
+        # direction-aware thrust model: a motor whose reference changed sign is reversing
+        sgn = np.where(fr > p.zero_thrust_n, 1.0, np.where(fr < -p.zero_thrust_n, -1.0, 0.0))
+        flip = (sgn != 0.0) & (self._last_sign != 0.0) & (sgn != self._last_sign)
+        self._rev_timer = np.where(flip, p.reversal_hold_s, np.maximum(self._rev_timer - dt, 0.0))
+        self._last_sign = np.where(sgn != 0.0, sgn, self._last_sign)
+        rev = self._rev_timer > 0.0
+        tau = np.where(rev, p.tau_f_reversal, p.tau_f)
+        sig_f = np.where(rev, p.sigma_f_reversal, p.sigma_f)
+        if self._fresh:                       # first step after reset: thrusts start at the reference
+            self.x[K.IF:K.IH] = np.where(self._failed, 0.0, fr)
+            self.P[K.IF:K.IH, K.IF:K.IH] = np.diag(np.full(N_MOTORS, p.sigma_f * p.sigma_f * p.tau_f / 2.0))
+            self._fresh = False
+        x_old, P_old = self.x.copy(), self.P.copy()
+        ng = K.ekf_step(self.x, self.P, dt, fr, np.ascontiguousarray(gy), p.vehicle.mass_kg * acc,
+                        self._par, self._Apos, self._Aneg, tau, sig_f, self._failed, self._y)
+        if not (np.isfinite(self.x).all() and np.isfinite(self.P).all()):
+            self.x, self.P = x_old, P_old          # numerically broken step: keep the old state
+            self.n_resets += 1
+            return self._reject()
+        self.n_gated += ng
+        # failure test L(h + n sigma) < threshold, confirmed over consecutive steps
+        h = self.x[K.IH:K.IH + N_MOTORS]
+        sig = np.sqrt(np.maximum(np.diag(self.P)[K.IH:K.IH + N_MOTORS], 0.0))
+        L_hi = logistic(h + p.n_sigma * sig, p.L_max)
+        hit = (L_hi < p.fail_threshold) & ~self._failed & (np.abs(fr) >= p.detect_min_thrust_n)
+        self._count = np.where(hit, self._count + 1, 0)
+        new = [int(i) for i in np.flatnonzero(self._count >= p.confirm_steps)]
+        room = p.max_failures - int(self._failed.sum())
+        if len(new) > room:              # keep the most certain ones
+            new = sorted(new, key=lambda i: L_hi[i])[:max(room, 0)]
+        for i in new:
+            self.set_failed(i)
+        est = self._estimate(new, h, sig)
+        self._last = est
+        return est
+
+    def _estimate(self, new, h=None, sig=None) -> HealthEstimate:
+        p = self.params
+        if h is None:
+            h = self.x[K.IH:K.IH + N_MOTORS]
+            sig = np.sqrt(np.maximum(np.diag(self.P)[K.IH:K.IH + N_MOTORS], 0.0))
+        h = h.copy()
+        return HealthEstimate(
+            L=logistic(h, p.L_max), L_lo=logistic(h - p.n_sigma * sig, p.L_max),
+            L_hi=logistic(h + p.n_sigma * sig, p.L_max), failed=self._failed.copy(), newly_failed=list(new),
+            h=h, sigma_h=sig.copy(), f=self.x[K.IF:K.IH].copy(), w_B=self.x[:3].copy(), nis=self._y.copy(),
+            rejected=False, n_rejected=self.n_rejected, n_gated=self.n_gated)
