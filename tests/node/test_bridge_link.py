@@ -341,3 +341,31 @@ def test_peers_without_credentials_or_outside_the_acl_get_nothing(ros, keys, tmp
             z.close()
         observer.close()
         operator.close()
+
+
+def test_missing_keys_stop_the_node_with_one_clear_line(ros, tmp_path):
+    from safemav.common.params import ParamError
+    with pytest.raises(ParamError) as e:
+        BridgeNode(overrides={"zenoh.keys_dir": str(tmp_path / "empty")}, context=ros.context)
+    assert "safemav gcs keys" in str(e.value) and "zenoh.keys_dir" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_bad_heartbeats_are_counted_and_do_not_count_as_a_link(ros, keys):
+    port = free_port()
+    bridge = start_bridge(ros, keys, port)
+    link = ground(keys, port, heartbeat_hz=0)
+    try:
+        ros.spin_for(0.3)
+        pub = link.z.declare_publisher("mav1/gcs/heartbeat")
+        for payload in (b"", b"\xff" * 10, b"x" * 100_000, link.envelope("heartbeat", channel="cmd")):
+            pub.put(payload)
+        assert ros.spin_until(lambda: bridge.diag.counters.get("heartbeats_rejected", 0) >= 4, timeout=5)
+        assert bridge.link.state == "never"
+        good = link.envelope("heartbeat", channel="hb")
+        pub.put(good)
+        assert ros.spin_until(lambda: bridge.link.state == "ok", timeout=5)
+        pub.put(good)                                   # a replayed heartbeat is not a heartbeat
+        assert ros.spin_until(lambda: bridge.diag.counters.get("heartbeats_rejected", 0) >= 5, timeout=5)
+        assert bridge.diag.counters["heartbeats"] == 1
+    finally:
+        link.close()
