@@ -75,7 +75,7 @@ def test_no_loss_at_twice_the_nominal_rates(ros, tmp_path):
     assert {t: len(got.get(t, [])) for t in res["published"]} == res["published"], log
     # every message is the one published (order within a topic preserved)
     for topic, msgs in got.items():
-        for k in range(0, len(msgs), 7):
+        for k in range(len(msgs)):
             _same(published(topic, k), msgs[k], f"{topic}[{k}]")
 
 

@@ -231,6 +231,15 @@ def test_replay_with_timing_fills_the_clock_and_filters(ros, tmp_path):
     assert got == ["2", "4", "6", "8"]
     assert clocks[0] == t0 + 100_000_000 and clocks[-1] == t0 + 400_000_000
     assert all(b - a <= 20_000_000 for a, b in zip(clocks, clocks[1:]))  # fill-in ticks every 20 ms
+    # looping: two passes, the replay time keeps increasing across the restart
+    got.clear()
+    clocks.clear()
+    r2 = replay(path, ros.context, topics=["/a"], loop=True, loops=2, lockstep=True,
+                on_message=lambda *a: ros.spin_for(0.005), wait_for=["/a"])
+    assert r2.published == {"/a": 10} and r2.passes == 2
+    assert ros.spin_until(lambda: len(got) == 10, 5) and got == ["0", "2", "4", "6", "8"] * 2
+    assert ros.spin_until(lambda: clocks and clocks[-1] > t0 + 450_000_000, 5)
+    assert all(b > a for a, b in zip(clocks, clocks[1:]))
 
 
 def test_cli_arguments_become_ros_parameters():
