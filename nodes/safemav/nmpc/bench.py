@@ -37,9 +37,13 @@ def _stats(ms) -> dict:
 
 
 def _params(overrides: dict):
+    """Bench parameters: the deadline fallback is disabled (1 s) so that the closed loop, and hence
+    the sequence of QPs, does not depend on machine load; ticks over 10 ms are counted instead."""
     from safemav.common import params as P
     from safemav.nmpc.params import NmpcParams
-    return P.build(NmpcParams, {k: (v, "bench") for k, v in overrides.items()})
+    flat = {"deadline_ms": (1000.0, "bench")}
+    flat.update({k: (v, "bench") for k, v in overrides.items()})
+    return P.build(NmpcParams, flat)
 
 
 def run_rti(overrides: dict, steps: int = 320) -> dict:
@@ -55,7 +59,7 @@ def run_rti(overrides: dict, steps: int = 320) -> dict:
     n.reset()
     tr = CL.run(n, sc, CL.Plant())
     out = _stats(tr.solve_ms)
-    out.update({"settle_time_s": tr.settle_time_s, "settled": bool(tr.settled),
+    out.update({"over_10ms": int((tr.solve_ms > 10.0).sum()), "settle_time_s": tr.settle_time_s, "settled": bool(tr.settled),
                 "fallbacks": int(tr.fallback.sum()), "qp_iter_median": float(np.median(tr.qp_iter)),
                 "qp_iter_max": int(tr.qp_iter.max()), "backend": n.backend, "N": p.horizon_steps,
                 "n_cond": p.solver.n_cond, "time_grid": p.time_grid, "build_s": round(build_s, 3),
@@ -100,7 +104,7 @@ def bench(name: str = "nmpc", quick: bool = False) -> dict:
                                      f"partial condensing {best['n_cond']}",
            "median_ms": best["median_ms"], "p99_ms": best["p99_ms"], "n": best["n"],
            "max_ms": best["max_ms"], "settle_time_s": best["settle_time_s"], "settled": best["settled"],
-           "fallbacks": best["fallbacks"], "backend": best["backend"], "N": best["N"],
+           "fallbacks": best["fallbacks"], "over_10ms": best["over_10ms"], "backend": best["backend"], "N": best["N"],
            "qp_iter_median": best["qp_iter_median"], "qp_iter_max": best["qp_iter_max"],
            "baseline": ipopt, "ratio_baseline_over_best_median": ipopt["median_ms"] / best["median_ms"],
            "ratio_baseline_over_best_p99": ipopt["p99_ms"] / best["p99_ms"],
