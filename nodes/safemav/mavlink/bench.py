@@ -5,7 +5,7 @@ own computer) and the node plus a ROS subscriber composed in this process on one
 
 * IMU wire → ROS: the peer sends HIGHRES_IMU at 400 Hz, tagging each sample (xacc = k·1e-3) and
   remembering its CLOCK_MONOTONIC send time; a subscriber to /imu takes its receive time.  Also
-  reported: node receive (the Imu header stamp) → subscriber.
+  reported: Imu header stamp (graph time of the sample, see imu_stamp) → subscriber.
 * command → wire: a publisher sends /motor_commands at 100 Hz stamped with the node clock (system
   time); the peer takes the wall time at which the matching SET_ACTUATOR_CONTROL_TARGET (its
   time_usec is that stamp) arrives.  Keep-alive repeats are not counted.
@@ -17,6 +17,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -30,8 +31,8 @@ def _free_port() -> int:
     return port
 
 
-def _peer_process(port: int, duration_s: float) -> None:
-    """``python -m safemav.mavlink.bench --peer PORT SECONDS``: run the peer, print results as JSON."""
+def _peer_process(port: int, duration_s: float, out_path: str) -> None:
+    """``python -m safemav.mavlink.bench --peer PORT SECONDS OUT``: run the peer, write results as JSON."""
     from safemav.mavlink.peer import Px4LikePeer
     peer = Px4LikePeer(f"udpout:127.0.0.1:{port}", tag_imu=True).start()
     try:
@@ -41,8 +42,9 @@ def _peer_process(port: int, duration_s: float) -> None:
     first = {}
     for r in peer.snapshot("actuator_targets"):
         first.setdefault(str(int(r.msg.time_usec)), r.t_wall)
-    print(json.dumps({"imu_send_times": {str(k): v for k, v in peer.imu_send_times.items()},
-                      "imu_sent": peer.imu_sent, "cmd_first_rx": first}))
+    with open(out_path, "w") as f:
+        json.dump({"imu_send_times": {str(k): v for k, v in peer.imu_send_times.items()},
+                   "imu_sent": peer.imu_sent, "cmd_first_rx": first}, f)
 
 
 def _stats(x_ms) -> dict:
@@ -94,19 +96,24 @@ def bench(name: str = "mavlink", quick: bool = False) -> dict:
         pub.publish(m)
     probe.create_timer(0.01, publish)
 
-    # the peer is its own process (as PX4 is its own computer); results come back on its stdout
+    # the peer is its own process (as PX4 is its own computer); results come back in a file
+    tmp = tempfile.NamedTemporaryFile(prefix="safemav-mavlink-bench-", suffix=".json", delete=False)
+    tmp.close()
     proc = subprocess.Popen([sys.executable, "-m", "safemav.mavlink.bench", "--peer", str(port),
-                             str(duration + warmup + 0.5)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                            text=True)
+                             str(duration + warmup + 0.5), tmp.name], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
     res = None
     load0 = os.getloadavg()[0]
     try:
         deadline = time.monotonic() + duration + warmup + 30.0
         while time.monotonic() < deadline and proc.poll() is None:
             ex.spin_once(timeout_sec=0.01)
-        out_text = proc.communicate(timeout=10)[0] if proc.poll() is not None else ""
-        if out_text.strip():
-            res = json.loads(out_text.strip().splitlines()[-1])
+        if proc.poll() is not None:
+            try:
+                with open(tmp.name) as f:
+                    res = json.load(f)
+            except (OSError, ValueError):
+                res = None
         node_published = node.diag.counters.get("imu_published", 0)
         node_rx = node.link.rx
     finally:
@@ -118,6 +125,10 @@ def bench(name: str = "mavlink", quick: bool = False) -> dict:
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
+        try:
+            os.unlink(tmp.name)
+        except OSError:
+            pass
     if res is None:
         return {"name": name, "median_ms": float("nan"), "p99_ms": float("nan"), "n": 0,
                 "error": "peer process returned nothing"}
@@ -144,7 +155,7 @@ def bench(name: str = "mavlink", quick: bool = False) -> dict:
     out = {"name": name, "median_ms": imu["median_ms"], "p99_ms": imu["p99_ms"], "n": imu["n"],
            "quick": quick, "duration_s": duration,
            "imu_wire_to_ros": imu,
-           "imu_node_rx_to_subscriber": _stats(internal),
+           "imu_stamp_to_subscriber": _stats(internal),
            "imu_received_fraction": (imu["n"] / n_sent_window) if n_sent_window else float("nan"),
            "imu_sent_total": int(res["imu_sent"]), "imu_published_by_node": int(node_published),
            "imu_received_by_subscriber": len(imu_rx), "imu_unmatched": unmatched, "mavlink_rx_total": int(node_rx),
@@ -158,7 +169,7 @@ def bench(name: str = "mavlink", quick: bool = False) -> dict:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--peer"]:
-        _peer_process(int(argv[1]), float(argv[2]))
+        _peer_process(int(argv[1]), float(argv[2]), argv[3])
         return 0
     print(json.dumps(bench("mavlink", quick="--quick" in argv), indent=None if "--json" in argv else 2))
     return 0
