@@ -157,6 +157,7 @@ class Px4Emulator:
         self._rx.robust_parsing = True
         self._new_setpoint = False
         self._t_tick_end = plant.t        # sim time at the end of the last tick (lockstep stamp gate)
+        self._stamped_stream = False      # a peer streams setpoints stamped on the sim clock
         self._cmd = np.zeros(6)
         self._steps_per_tick = int(round(self.p.tick_s / self.p.plant_dt_s))
         self._step_i = 0
@@ -206,6 +207,8 @@ class Px4Emulator:
     def stop(self, timeout: float = 5.0) -> None:
         self._stop.set()
         if self._thread is not None:
+            if self._thread is threading.current_thread():   # called from on_tick: just flag it
+                return
             self._thread.join(timeout)
             self._thread = None
         self.close()
@@ -226,10 +229,13 @@ class Px4Emulator:
         """Loop until stop() (or sim time until_t): poll, gate, tick."""
         wall0, sim0 = time.monotonic(), self.plant.t
         gated_prev = None
+        errors = 0
         while not self._stop.is_set() and (until_t is None or self.plant.t < until_t - 1e-9):
             self.poll()
-            gated = self.p.lockstep and not self.p.realtime and self.fcu.armed \
-                and self.fcu.main_mode == MAIN_OFFBOARD
+            # lockstep while armed in OFFBOARD, and from the first stamped setpoint on (a graph that
+            # streams commands computed from this tick's data is kept in step before arming too)
+            gated = self.p.lockstep and not self.p.realtime and (
+                self._stamped_stream or (self.fcu.armed and self.fcu.main_mode == MAIN_OFFBOARD))
             if gated != gated_prev:
                 wall0, sim0 = time.monotonic(), self.plant.t
                 gated_prev = gated
@@ -253,7 +259,15 @@ class Px4Emulator:
                         self.poll(timeout=min(ahead, 0.1))
                         self._heartbeat_wall()
                         continue
-            self.tick()
+            try:
+                self.tick()
+                errors = 0
+            except Exception as e:   # keep the vehicle's link alive; give up only if it persists
+                errors += 1
+                self.stats["tick_errors"] = self.stats.get("tick_errors", 0) + 1
+                self.statustext(mavlink.MAV_SEVERITY_ERROR, f"sim tick error: {type(e).__name__}")
+                if errors > 100:
+                    raise
 
     # ------------------------------------------------------------------ the tick
     def tick(self) -> TickInfo:
@@ -493,6 +507,8 @@ class Px4Emulator:
             # not count.  Peers that send no stamp (0) release the tick as before.
             stamp = (m.time_usec * 1e-6 if mid == mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
                      else m.time_boot_ms * 1e-3)
+            if stamp > 0.0:
+                self._stamped_stream = True
             if stamp <= 0.0 or stamp >= self._t_tick_end - 1.5e-3:
                 self._new_setpoint = True
             else:
