@@ -328,3 +328,10 @@ def test_bad_inputs_do_not_corrupt_the_state():
         p.set_state(r_WB=[0, np.nan, 1])
     with pytest.raises(ValueError):
         p.step(0.0, np.zeros(6))
+
+
+def test_imu_saturates_at_its_range():
+    p = airborne(w_B=[50.0, 0.0, 0.0])
+    p.step(DT, np.zeros(6))
+    s = p.imu()
+    assert s.gyro_B[0] == pytest.approx(p.params.imu.gyro_range_radps)

@@ -368,6 +368,9 @@ class Plant:
             n = self._rng.standard_normal(6)
             acc += self._ba + imu.acc_noise_density * srt * n[:3]
             gyro += self._bg + imu.gyro_noise_density * srt * n[3:]
+        ar, gr = imu.acc_range_mps2, imu.gyro_range_radps
+        acc = np.minimum(np.maximum(acc, -ar), ar)
+        gyro = np.minimum(np.maximum(gyro, -gr), gr)
         return ImuSample(self.t, acc, gyro)
 
     @property

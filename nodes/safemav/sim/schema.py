@@ -90,6 +90,8 @@ class Imu:
     acc_bias_tau_s: float = param(3600.0, gt=0, unit="s", assumed=True, doc="tau of the bounded random walk, eq 2.19e")
     acc_bias_init_sigma: float = param(0.05, lo=0, hi=2, unit="m/s^2", assumed=True)
     gyro_bias_init_sigma: float = param(0.005, lo=0, hi=0.5, unit="rad/s", assumed=True)
+    acc_range_mps2: float = param(156.9, gt=10, hi=1000, unit="m/s^2", doc="+-16 g (PixRacer ICM-20608)")
+    gyro_range_radps: float = param(34.9, gt=1, hi=100, unit="rad/s", doc="+-2000 deg/s")
 
 
 @dataclass(frozen=True)
