@@ -59,6 +59,8 @@ def run_rti(overrides: dict, steps: int = 320) -> dict:
     n.reset()
     tr = CL.run(n, sc, CL.Plant())
     out = _stats(tr.solve_ms)
+    cpu = _stats(tr.solve_cpu_ms)
+    out.update({"cpu_median_ms": cpu["median_ms"], "cpu_p99_ms": cpu["p99_ms"]})
     out.update({"over_10ms": int((tr.solve_ms > 10.0).sum()), "settle_time_s": tr.settle_time_s, "settled": bool(tr.settled),
                 "fallbacks": int(tr.fallback.sum()), "qp_iter_median": float(np.median(tr.qp_iter)),
                 "qp_iter_max": int(tr.qp_iter.max()), "backend": n.backend, "N": p.horizon_steps,
@@ -77,6 +79,8 @@ def run_ipopt(steps: int = 40) -> dict:
     sc = CL.Scenario(t_step_s=0.05, duration_s=steps * 0.01)
     tr = CL.run(n, sc, CL.Plant())
     out = _stats(tr.solve_ms)
+    cpu = _stats(tr.solve_cpu_ms)
+    out.update({"cpu_median_ms": cpu["median_ms"], "cpu_p99_ms": cpu["p99_ms"]})
     out.update({"iter_median": float(np.median(tr.qp_iter)), "failures": int(tr.fallback.sum()),
                 "N": p.horizon_steps, "solver": "casadi nlpsol ipopt (warm-started, exact Hessian)"})
     return out
@@ -103,11 +107,13 @@ def bench(name: str = "nmpc", quick: bool = False) -> dict:
     out = {"name": "nmpc", "scheme": "RTI (1 Gauss-Newton QP/tick) + direct HPIPM, x0 eliminated, "
                                      f"partial condensing {best['n_cond']}",
            "median_ms": best["median_ms"], "p99_ms": best["p99_ms"], "n": best["n"],
-           "max_ms": best["max_ms"], "settle_time_s": best["settle_time_s"], "settled": best["settled"],
+           "max_ms": best["max_ms"], "cpu_median_ms": best["cpu_median_ms"], "cpu_p99_ms": best["cpu_p99_ms"],
+           "settle_time_s": best["settle_time_s"], "settled": best["settled"],
            "fallbacks": best["fallbacks"], "over_10ms": best["over_10ms"], "backend": best["backend"], "N": best["N"],
            "qp_iter_median": best["qp_iter_median"], "qp_iter_max": best["qp_iter_max"],
            "baseline": ipopt, "ratio_baseline_over_best_median": ipopt["median_ms"] / best["median_ms"],
            "ratio_baseline_over_best_p99": ipopt["p99_ms"] / best["p99_ms"],
+           "ratio_baseline_over_best_cpu_median": ipopt["cpu_median_ms"] / best["cpu_median_ms"],
            "mean_ms": best["mean_ms"], "std_ms": best["std_ms"],
            "thesis_ms": {"mean": 5.2, "std": 0.6},
            "loadavg_1min_at_start": load0, "cpus": os.cpu_count()}

@@ -7,6 +7,7 @@ command the NMPC issued is recorded so tests can check it against the NMPC bound
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -65,7 +66,8 @@ class Trace:
     t: np.ndarray             # (K,) control tick times
     x: np.ndarray             # (K, 13) state at each tick
     u: np.ndarray             # (K, 4) commanded inputs
-    solve_ms: np.ndarray      # (K,)
+    solve_ms: np.ndarray      # (K,) wall time reported by the solver
+    solve_cpu_ms: np.ndarray  # (K,) CPU time of this thread during solve() (robust to machine load)
     qp_iter: np.ndarray       # (K,)
     fallback: np.ndarray      # (K,) bool
     status: list
@@ -97,14 +99,16 @@ def run(nmpc: Nmpc, scenario: Scenario = Scenario(), plant: Plant | None = None,
     ref_a = NmpcReference.hover(scenario.r_start, scenario.yaw_start, p)
     ref_b = NmpcReference.hover(scenario.r_goal, scenario.yaw_goal, p)
     qa, qb = quat.from_yaw(scenario.yaw_start), quat.from_yaw(scenario.yaw_goal)
-    T = np.zeros(K); X = np.zeros((K, 13)); Uc = np.zeros((K, 4)); S = np.zeros(K)
+    T = np.zeros(K); X = np.zeros((K, 13)); Uc = np.zeros((K, 4)); S = np.zeros(K); Sc = np.zeros(K)
     It = np.zeros(K, dtype=int); F = np.zeros(K, dtype=bool); st = []
     pe = np.zeros(K); ae = np.zeros(K)
     for k in range(K):
         t = k * scenario.control_dt_s
         stepped = t >= scenario.t_step_s
         ref = ref_b if stepped else ref_a
+        c0 = time.thread_time_ns()
         sol = nmpc.solve(x, ref)
+        Sc[k] = (time.thread_time_ns() - c0) * 1e-6
         T[k], X[k], Uc[k], S[k] = t, x, sol.u0, sol.solve_time_ms
         It[k], F[k] = sol.qp_iterations, sol.fallback
         st.append(sol.status)
@@ -115,4 +119,4 @@ def run(nmpc: Nmpc, scenario: Scenario = Scenario(), plant: Plant | None = None,
         for _ in range(sub):
             x = plant.step(x, u)
     ts, ok = settle_time(T, pe, ae, scenario.t_step_s)
-    return Trace(T, X, Uc, S, It, F, st, pe, ae, ts, ok)
+    return Trace(T, X, Uc, S, Sc, It, F, st, pe, ae, ts, ok)
