@@ -70,6 +70,8 @@ sim:
         acc_bias_tau_s: 3600.0             # ASSUMED
         acc_bias_init_sigma: 0.05          # ASSUMED
         gyro_bias_init_sigma: 0.005        # ASSUMED
+        acc_range_mps2: 156.9              # +-16 g (ICM-20608 on the PixRacer)
+        gyro_range_radps: 34.9             # +-2000 deg/s
       mocap:
         enabled: true
         rate_hz: 100.0                     # thesis: mocap 100 Hz
