@@ -107,3 +107,26 @@ def test_killing_the_ground_station_mid_flight_changes_nothing_onboard(ros, keys
             proc.wait(timeout=5)
         if ground2 is not None:
             ground2.close()
+
+
+def test_ground_station_reconnects_and_resyncs_after_a_bridge_restart(ros, keys):
+    port = free_port()
+    over = {"zenoh.keys_dir": str(keys), "zenoh.listen": f"tls/127.0.0.1:{port}"}
+    first = ros.add(BridgeNode(overrides=over, context=ros.context))
+    veh = ros.node("vehicle")
+    ms_pub = veh.create_publisher(MissionState, topics.MISSION_STATE, QOS_LATCHED)
+    state = ["Waypoint"]
+    veh.create_timer(0.1, lambda: ms_pub.publish(MissionState(state=state[0], armed=True)))
+    link = GroundLink("mav1", keys, f"tls/127.0.0.1:{port}", heartbeat_hz=5, timeout_ms=2000)
+    try:
+        assert ros.spin_until(lambda: "/mission/state" in link.latest and first.link.state == "ok", timeout=10)
+        first.close()                                       # the onboard bridge goes away
+        assert ros.spin_until(lambda: not link.bridge_alive, timeout=10)
+        resyncs = link.resyncs
+        state[0] = "Follow"
+        second = ros.add(BridgeNode(overrides=over, context=ros.context))
+        # the same ground session reconnects by itself, resyncs and its heartbeats reach the new bridge
+        assert ros.spin_until(lambda: link.bridge_alive and link.resyncs > resyncs and second.link.state == "ok"
+                              and link.latest["/mission/state"]["msg"].state == "Follow", timeout=20)
+    finally:
+        link.close()
