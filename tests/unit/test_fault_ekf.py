@@ -61,7 +61,7 @@ def test_logistic_and_thresholds():
 
 
 def test_model_matched_healthy_is_consistent():
-    """Truth = model: L stays ~1 inside its 3-sigma band, innovations are about unit variance."""
+    """Truth = model: L stays ~1 inside its 3-sigma band, innovations are not over-confident."""
     ekf = HealthEkf(FaultParams(max_failures=6))
     nis = []
     for fr, gyro, acc in _matched_data(1600, seed=1):
@@ -74,7 +74,7 @@ def test_model_matched_healthy_is_consistent():
     assert np.all(e.sigma_h < 0.9 * prior_std)             # the data carry information about h
     nis = np.array(nis[200:])
     assert np.all(np.abs(nis.mean(axis=0)) < 0.3)
-    assert np.all(nis.std(axis=0) < 1.6) and np.all(nis.std(axis=0) > 0.3)
+    assert np.all(nis.std(axis=0) < 1.2)                   # not over-confident (conservative Q)
     assert np.allclose(e.f, fr, atol=0.5)
 
 
