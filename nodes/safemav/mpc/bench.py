@@ -34,7 +34,7 @@ VARIANTS = {
 }
 
 
-@njit(cache=True)
+@njit(cache=False)
 def _solve3(Hinvs, J1s, R1s, inits, Cps, Cis, Cvs, lams, dims, G_, B_, max_iter, xs, acts, us, Js,
             Rs, works, N, stat):
     """The three recorded axis QPs (g, b given), as in :func:`kernel.mpc_tick`."""

@@ -194,7 +194,7 @@ def build_axis(p: MpcParams, axis: str) -> AxisQp:
         row += 1
     assert row == m
     L = np.linalg.cholesky(H)
-    J0 = np.linalg.inv(L).T.copy()
+    J0 = np.linalg.inv(L)          # L^-T, stored transposed (see qp._givens_cols)
     init_rows = np.arange(first_slack_row, m, dtype=np.int64)
     J1, R1 = gi_prefactor(J0, C, init_rows)
     return AxisQp(name=axis, na=na, N=N, ns=ns, Ad=Ad, Bd=Bd, Phi=Phi, Gam=Gam, Qd=Qd, r=r, rd=rd,
