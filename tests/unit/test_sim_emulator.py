@@ -325,3 +325,52 @@ def test_position_target_in_ned_flies_to_the_enu_point():
     s = plant.state
     np.testing.assert_allclose(s.r_WB, [2.0, 1.0, 1.5], atol=0.05)   # NED (1, 2, -1.5) = ENU (2, 1, 1.5)
     assert quat.yaw(s.q_WB) == pytest.approx(math.pi / 2, abs=0.05)  # NED yaw 0 (north) = ENU yaw 90 deg
+
+
+def _lockstep_run(seed: int) -> tuple[np.ndarray, dict]:
+    """Closed loop over UDP in lockstep: a client answers every tick (from the tick hook, as the
+    sim node's /clock would trigger the graph) with an attitude/thrust setpoint stamped with the
+    tick time.  Returns the trajectory and the emulator's stats."""
+    from safemav.sim.schema import PlantParams
+    pp = PlantParams()
+    pp = dataclasses.replace(pp, wind=dataclasses.replace(pp.wind, gust_sigma_mps=(0.5, 0.5, 0.2)))
+    plant = Plant(plant=pp, seed=seed)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    tx = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    traj = []
+    emu = None
+
+    def on_tick(info):
+        r, v = info.truth.r_WB, info.truth.v_WB
+        thrust = float(np.clip(0.52 + 0.15 * (1.0 - r[2]) - 0.1 * v[2], 0.0, 0.9))
+        q = q_enu_flu_to_ned_frd(np.array([0, 0, 0, 1.0]))
+        buf = tx.set_attitude_target_encode(int(round(info.t * 1000)), 1, 1, 0b111, [q[3], q[0], q[1], q[2]],
+                                            0, 0, 0, thrust).pack(tx)
+        sock.sendto(buf, ("127.0.0.1", emu.port))
+        traj.append(np.r_[info.t, r, info.truth.omega])
+
+    emu = Px4Emulator(plant, EmulatorParams(max_speed_factor=0.0, lockstep_timeout_s=1.0),
+                      udp=("127.0.0.1", sock.getsockname()[1]), bind=("127.0.0.1", 0), on_tick=on_tick)
+    try:
+        emu.run(until_t=0.2)                       # stream established before the mode switch
+        emu.handle_message(tx.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, MAIN_OFFBOARD,
+                                                  0, 0, 0, 0, 0))
+        emu.handle_message(tx.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1,
+                                                  0, 0, 0, 0, 0, 0))
+        assert emu.fcu.armed and emu.fcu.mode_name == "OFFBOARD"
+        emu.run(until_t=4.0)
+    finally:
+        emu.close()
+        sock.close()
+    return np.array(traj), dict(emu.stats)
+
+
+def test_lockstep_closed_loop_is_deterministic_for_a_seed():
+    a, sa = _lockstep_run(5)
+    b, sb = _lockstep_run(5)
+    c, _ = _lockstep_run(6)
+    assert sa["lockstep_timeouts"] == 0 and sb["lockstep_timeouts"] == 0
+    assert a.shape == b.shape and np.array_equal(a, b)
+    assert a[-1, 3] > 0.7                                # it did take off under the client's control
+    assert not np.array_equal(a, c)
