@@ -47,12 +47,13 @@ TELEMETRY = {
 }
 
 # Ground → onboard commands: name → ROS service they go to.
-MISSION_COMMANDS = ("start", "hold", "land", "abort", "goto")
+MISSION_COMMANDS = ("start", "hold", "resume", "land", "abort", "goto")
 ARM_COMMANDS = ("arm", "disarm")
 COMMANDS = MISSION_COMMANDS + ARM_COMMANDS
 
-# Mission states in which the vehicle is on the ground (anything else counts as flying).
-GROUND_STATES = frozenset({"Idle", "Landed"})
+# Mission states in which the vehicle is on the ground (anything else counts as flying); the
+# mission node's machine is Idle → Arming → TakeOff → Waypoint → Land → Landed, plus Hold, Abort.
+GROUND_STATES = frozenset({"Idle", "Arming", "Landed"})
 
 
 def key(prefix: str, name: str) -> str:
@@ -238,12 +239,14 @@ def check_rules(cmd: str, args: dict, view: VehicleView, p: CommandParams,
         if armed is False:
             return False, "disarm refused: already disarmed", {}
         return True, "ok", {"arm": False, "force": False}
-    if cmd == "start":
-        if not armed:
-            return False, "start refused: vehicle is disarmed", {}
-        if view.flying and st != "Hold":
+    if cmd == "start":                 # the mission arms the vehicle itself (Idle → Arming)
+        if st not in ("Idle", "Landed"):
             return False, f"start refused: mission already running (state {st})", {}
         return True, "ok", {"mode": "start", "goal": [0.0] * 4}
+    if cmd == "resume":
+        if st != "Hold":
+            return False, f"resume refused: mission is not holding (state {st})", {}
+        return True, "ok", {"mode": "resume", "goal": [0.0] * 4}
     if cmd in ("hold", "land"):
         if not view.flying:
             return False, f"{cmd} refused: vehicle is not flying (state {st})", {}

@@ -282,7 +282,7 @@ def render_lines(latest: dict, status: dict | None, rates: dict, now: float, las
                  f"cmds ok {status.get('commands_accepted')} rejected {rej}")
     else:
         L.append("  no bridge status yet")
-    L.append("== commands: [s]tart [h]old [l]and [g]oto [a]bort [r] arm [d]isarm [q]uit")
+    L.append("== commands: [s]tart [h]old [c]ontinue [l]and [g]oto [a]bort [r] arm [d]isarm [q]uit")
     if last_reply:
         L.append("  " + last_reply)
     return L
@@ -352,7 +352,7 @@ def _tui(link: GroundLink) -> int:
             if ch < 0:
                 continue
             c = chr(ch) if 0 <= ch < 256 else ""
-            cmd, args = {"s": "start", "h": "hold", "l": "land", "r": "arm", "d": "disarm",
+            cmd, args = {"s": "start", "h": "hold", "c": "resume", "l": "land", "r": "arm", "d": "disarm",
                          "a": "abort"}.get(c), {}
             if c == "q":
                 return
