@@ -245,6 +245,18 @@ def test_offboard_refused_without_setpoint_stream(rig, ros):
     assert rig.call(rig.offboard_client, SetBool.Request(data=False)).success and peer.mode == "AUTO.LOITER"
 
 
+def test_no_arming_when_px4_drops_out_of_offboard_during_the_request(rig, ros):
+    node, peer = rig.start()
+    peer.drop_offboard_after_accept = True
+    rig.stream_attitude()
+    ros.spin_for(0.2)
+    res = rig.call(rig.arm_client, Arm.Request(arm=True))
+    assert not res.success and "AUTO.LOITER" in res.message, res.message
+    assert not peer.state.armed
+    arms = [r for r in peer.snapshot("commands") if r.msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert arms == []
+
+
 def test_arm_retries_lost_commands_then_times_out(rig, ros):
     node, peer = rig.start({"offboard_on_arm": False, "command_retries": 3})
     peer.drop_commands[mavlink.MAV_CMD_COMPONENT_ARM_DISARM] = 2

@@ -92,6 +92,7 @@ class MavlinkNode(SafemavNode):
         self.imu_rate = C.RateEstimator()
         self._fcu_clock = FcuClock(p.imu_stamp)
         self._futures: dict[int, Future] = {}
+        self._mode_waiters: list = []     # (mode name, future, monotonic deadline)
         self.armed = False
         self.custom_mode = 0
         self.mode = "UNKNOWN"
@@ -195,6 +196,14 @@ class MavlinkNode(SafemavNode):
         if changed and tr is None:
             self._event(OK, f"FCU {'armed' if armed else 'disarmed'}, mode {mode}")
         self.armed, self.custom_mode, self.mode = armed, cm, mode
+        if self._mode_waiters:
+            keep = []
+            for name, fut, deadline in self._mode_waiters:
+                if name == mode and not fut.done():
+                    fut.set_result(True)
+                elif not fut.done():
+                    keep.append((name, fut, deadline))
+            self._mode_waiters = keep
         if tr is not None:
             self._event(OK, f"FCU link {tr} (mode {mode}, {'armed' if armed else 'disarmed'})")
         if tr is not None or changed:
@@ -434,12 +443,27 @@ class MavlinkNode(SafemavNode):
     async def _set_mode(self, main: int, sub: int = 0):
         return await self._command(C.MAV_CMD_DO_SET_MODE, [C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub])
 
+    def _wait_mode(self, name: str, timeout_s: float) -> Future:
+        """A future that becomes True when an FCU heartbeat reports mode ``name`` (False on timeout)."""
+        fut = Future()
+        if self.mode == name:
+            fut.set_result(True)
+        else:
+            self._mode_waiters.append((name, fut, time.monotonic() + timeout_s))
+        return fut
+
     async def _enter_offboard(self):
         if self.mode == "OFFBOARD":
             return True, "already OFFBOARD"
         if not self.gate.fresh(self.now_s()):
             return False, "no fresh setpoint stream (PX4 refuses OFFBOARD without one)"
-        return await self._set_mode(C.PX4_MAIN_OFFBOARD)
+        ok, text = await self._set_mode(C.PX4_MAIN_OFFBOARD)
+        if not ok:
+            return ok, text
+        # the ACK may overtake the heartbeat that shows the new mode: wait for it
+        if not await self._wait_mode("OFFBOARD", self.p.command_timeout_s):
+            return False, f"ACK {text} but the FCU reports mode {self.mode}"
+        return True, text
 
     async def _srv_arm(self, req, resp):
         try:
@@ -448,9 +472,15 @@ class MavlinkNode(SafemavNode):
                 if not ok:
                     resp.success, resp.message = False, f"OFFBOARD: {text}"
                     return resp
+                if self.mode != "OFFBOARD":     # PX4 left OFFBOARD again (setpoint stream broke)
+                    resp.success, resp.message = False, f"not arming: FCU left OFFBOARD for {self.mode}"
+                    return resp
             ok, text = await self._command(C.MAV_CMD_COMPONENT_ARM_DISARM,
                                            [1.0 if req.arm else 0.0, C.ARM_FORCE_MAGIC if req.force else 0.0])
-            resp.success, resp.message = bool(ok), f"{'arm' if req.arm else 'disarm'}: {text}"
+            resp.success, resp.message = bool(ok), f"{'arm' if req.arm else 'disarm'}: {text} (mode {self.mode})"
+            if ok and req.arm and self.p.offboard_on_arm and self.mode != "OFFBOARD":
+                resp.success = False
+                resp.message += ": armed, but PX4 is no longer in OFFBOARD"
         except Exception as e:
             resp.success, resp.message = False, f"{type(e).__name__}: {e}"
         self._event(OK if resp.success else WARN, f"arm request ({req.arm}): {resp.message}")
@@ -479,6 +509,15 @@ class MavlinkNode(SafemavNode):
                 else:
                     self.diag.count("command_timeouts")
                     self._finish(pc.command, False, f"no COMMAND_ACK after {pc.attempts} attempts")
+            if self._mode_waiters:
+                keep = []
+                for name, fut, deadline in self._mode_waiters:
+                    if t >= deadline:
+                        if not fut.done():
+                            fut.set_result(False)
+                    else:
+                        keep.append((name, fut, deadline))
+                self._mode_waiters = keep
             tr = self.monitor.poll(t)
             if tr is not None:
                 self._event(ERROR, f"FCU link lost: no heartbeat for {self.p.heartbeat_timeout_s} s; "

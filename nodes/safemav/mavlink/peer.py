@@ -71,6 +71,7 @@ class Px4LikePeer:
         self.silent = False                  # send nothing at all (link loss)
         self.drop_commands: dict[int, int] = {}   # command id -> how many to ignore (no ACK)
         self.deny_arm = False
+        self.drop_offboard_after_accept = False   # accept OFFBOARD, then fall back to hold at once
         self.imu_sent = 0
         self.imu_send_times: dict[int, float] = {}
         self.rx_bad = 0
@@ -258,3 +259,9 @@ class Px4LikePeer:
         self.send("command_ack", msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
         if result == mavlink.MAV_RESULT_ACCEPTED:
             self._send_heartbeat()
+            if msg.command == mavlink.MAV_CMD_DO_SET_MODE and self.drop_offboard_after_accept \
+                    and self.state.custom_mode == C.px4_custom_mode(C.PX4_MAIN_OFFBOARD):
+                with self.lock:
+                    self.state.custom_mode = C.px4_custom_mode(C.PX4_MAIN_AUTO, C.PX4_AUTO_LOITER)
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, "Offboard lost: switching to hold")
+                self._send_heartbeat()
