@@ -129,7 +129,10 @@ class MavlinkParams:
     fcu_state_rate_hz: float = param(2.0, gt=0, hi=50, unit="Hz")
 
     def validate(self):
-        parse_url(self.url)
+        try:
+            parse_url(self.url)
+        except ValueError as e:   # name the key and value, not just the section
+            raise ValueError(f"url = {self.url!r}: {e}") from None
         if len(set(self.motor_to_output)) != N_MOTORS:
             raise ValueError(f"motor_to_output {list(self.motor_to_output)} must name 6 different outputs")
         if self.voltage_min_v >= self.voltage_max_v:
