@@ -71,6 +71,8 @@ sim:
         gyro_bias_init_sigma: 0.005        # ASSUMED
         acc_range_mps2: 156.9              # +-16 g (ICM-20608 on the PixRacer)
         gyro_range_radps: 34.9             # +-2000 deg/s
+        r_BS_m: [0.0, 0.0, 0.0]            # IMU (PixRacer) at the CoM
+        q_BS: [0.0, 0.0, 0.0, 1.0]
       mocap:
         enabled: true
         rate_hz: 100.0                     # thesis: mocap 100 Hz

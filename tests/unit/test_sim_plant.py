@@ -335,3 +335,20 @@ def test_imu_saturates_at_its_range():
     p.step(DT, np.zeros(6))
     s = p.imu()
     assert s.gyro_B[0] == pytest.approx(p.params.imu.gyro_range_radps)
+
+
+def test_imu_lever_arm_and_mounting_rotation():
+    pp = quiet_params()
+    r = np.array([0.1, 0.0, 0.0])
+    q_BS = quat.from_yaw(np.pi / 2)                   # IMU x along body y
+    pp = dataclasses.replace(pp, imu=dataclasses.replace(pp.imu, r_BS_m=tuple(r), q_BS=tuple(q_BS)),
+                             ground=dataclasses.replace(pp.ground, enabled=False))
+    p = airborne(pp, w_B=[0.0, 0.0, 3.0])             # spin about z: centripetal -w^2 r at the IMU
+    p.step(DT, np.zeros(6))
+    s = p.imu()
+    w = p.state.w_B
+    a_B = np.cross(w, np.cross(w, r))                 # free fall: no specific force at the CoM
+    C_SB = quat.to_matrix(q_BS).T
+    np.testing.assert_allclose(s.acc_B, C_SB @ a_B, atol=1e-4)       # (+ tiny drag of the fall)
+    np.testing.assert_allclose(s.gyro_B, C_SB @ w, atol=1e-12)
+    assert s.acc_B[1] == pytest.approx(0.1 * 9.0, rel=1e-3)    # -w^2 r along x_B = -y_S

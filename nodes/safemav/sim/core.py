@@ -152,6 +152,11 @@ class Plant:
         self._P = pack_params(self.vehicle, self.params)
         self.mass_kg = float(self._P[K.P_MASS])
         self.J = self.params.J
+        self._Jinv = np.linalg.inv(self.J)
+        imu = self.params.imu
+        self._r_BS = np.asarray(imu.r_BS_m, dtype=float)
+        self._C_SB = quat.to_matrix(quat.normalize(np.asarray(imu.q_BS, dtype=float))).T
+        self._imu_offset = bool(np.any(self._r_BS != 0.0) or np.any(np.asarray(imu.q_BS) != [0, 0, 0, 1]))
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -355,7 +360,8 @@ class Plant:
         return self._cmd.copy()
 
     def imu(self) -> ImuSample:
-        """IMU sample now (specific force and rate in B = FLU; IMU frame S = B here).
+        """IMU sample now: specific force and rate in the IMU frame S (= B unless Imu.r_BS_m /
+        Imu.q_BS say otherwise; then the lever-arm terms alpha x r + w x (w x r) are included).
 
         White noise of density sigma is sampled as sigma * sqrt(rate) — call it at Imu.rate_hz.
         """
@@ -363,6 +369,17 @@ class Plant:
         acc = S[K.S_SF:K.S_SF + 3].copy()
         gyro = S[10:13].copy()
         imu = self.params.imu
+        if self._imu_offset:
+            r = self._r_BS
+            w = gyro
+            if S[K.S_GROUND] > 0.5:
+                alpha = np.zeros(3)
+            else:
+                Jw = self.J @ w
+                alpha = self._Jinv @ (S[K.S_MTOT:K.S_MTOT + 3] - np.cross(w, Jw))
+            acc = acc + np.cross(alpha, r) + np.cross(w, np.cross(w, r))
+            acc = self._C_SB @ acc
+            gyro = self._C_SB @ gyro
         if imu.enabled:
             srt = math.sqrt(imu.rate_hz)
             n = self._rng.standard_normal(6)

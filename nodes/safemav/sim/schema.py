@@ -92,6 +92,13 @@ class Imu:
     gyro_bias_init_sigma: float = param(0.005, lo=0, hi=0.5, unit="rad/s", assumed=True)
     acc_range_mps2: float = param(156.9, gt=10, hi=1000, unit="m/s^2", doc="+-16 g (PixRacer ICM-20608)")
     gyro_range_radps: float = param(34.9, gt=1, hi=100, unit="rad/s", doc="+-2000 deg/s")
+    r_BS_m: tuple[float, ...] = param([0.0, 0.0, 0.0], length=3, lo=-0.5, hi=0.5, unit="m",
+                                      doc="IMU frame S origin in B (lever arm from the CoM)")
+    q_BS: tuple[float, ...] = param([0.0, 0.0, 0.0, 1.0], length=4, lo=-1, hi=1, doc="IMU frame orientation in B")
+
+    def validate(self):
+        if abs(float(np.linalg.norm(self.q_BS)) - 1.0) > 1e-6:
+            raise ValueError("q_BS must be a unit quaternion [x, y, z, w]")
 
 
 @dataclass(frozen=True)
