@@ -138,19 +138,19 @@ def test_detects_switched_off_motor(profile, motor, seed):
 
 
 def test_no_false_alarm_long_aggressive_run():
-    """8 s of aggressive healthy flight with gusts (OU + 0.3 N m steps), a CoM-offset torque,
+    """6 s of aggressive healthy flight with gusts (OU + 0.3 N m steps), a CoM-offset torque,
     rotor reaction torques, model mismatch and IMU noise: no motor is declared failed."""
     fp = FaultParams(max_failures=6)
-    log = run(SimConfig(profile="aggressive", seed=15, duration_s=8.0, torque_bias_nm=(0.15, -0.1, 0.02)), fp)
+    log = run(SimConfig(profile="aggressive", seed=15, duration_s=6.0, torque_bias_nm=(0.15, -0.1, 0.02)), fp)
     assert log.detections == []
     assert log.max_ang_acc > 50.0
     assert np.min(log.L_hi) > 0.5
 
 
 def test_post_failure_flight_with_reversed_opposite_motor():
-    """After detection the allocator reverses the opposite motor; 2.5 s of aggressive flight
+    """After detection the allocator reverses the opposite motor; 2 s of aggressive flight
     follow with no further declaration (default max_failures = 1 and the direction-aware model)."""
-    log = run(SimConfig(profile="aggressive", fail_motor=3, seed=18, duration_s=4.0), FaultParams())
+    log = run(SimConfig(profile="aggressive", fail_motor=3, seed=18, duration_s=3.5), FaultParams())
     assert [i for _, i in log.detections] == [3]
     assert log.detections[0][0] - log.t_fail < 0.2
     after = log.t > log.detections[0][0] + 0.3

@@ -102,7 +102,7 @@ def logistic(h, L_max: float = 1.05):
     return L_max / (1.0 + np.exp(-np.asarray(h, dtype=float)))
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class HealthEstimate:
     L: np.ndarray            # (6,) L(h), ~1 healthy, ~0 stopped
     L_lo: np.ndarray         # (6,) L(h - n sigma)
@@ -141,6 +141,14 @@ class HealthEkf:
         par[K.K_TAUD], par[K.K_SDXY], par[K.K_SDZ] = p.tau_d, p.sigma_d_xy, p.sigma_d_z
         par[K.K_NIT] = p.iterations
         self._par = par
+        cst = np.zeros(K.NC)
+        cst[K.C_FLO] = prop.f_min_neg if prop.bidirectional else prop.f_min_pos
+        cst[K.C_FHI] = prop.f_max_pos
+        cst[K.C_ZERO], cst[K.C_HOLD] = p.zero_thrust_n, p.reversal_hold_s
+        cst[K.C_TAUF], cst[K.C_TAUR], cst[K.C_SIGF], cst[K.C_SIGR] = p.tau_f, p.tau_f_reversal, p.sigma_f, p.sigma_f_reversal
+        cst[K.C_MASS], cst[K.C_NSIG], cst[K.C_THR] = v.mass_kg, p.n_sigma, p.fail_threshold
+        cst[K.C_MINF], cst[K.C_LMAX] = p.detect_min_thrust_n, p.L_max
+        self._cst = cst
         self._f_lo = prop.f_min_neg if prop.bidirectional else prop.f_min_pos
         self._f_hi = prop.f_max_pos
         self.n_rejected = 0
@@ -211,48 +219,36 @@ class HealthEkf:
         try:
             dt = float(dt)
             acc = float(acc_z)
-            fr = np.asarray(f_ref, dtype=float)
-            gy = np.asarray(gyro_B, dtype=float)
+            fr = np.ascontiguousarray(f_ref, dtype=float)
+            gy = np.ascontiguousarray(gyro_B, dtype=float)
             ok = (fr.shape == (N_MOTORS,) and gy.shape == (3,) and math.isfinite(dt) and math.isfinite(acc)
                   and p.dt_min_s <= dt <= p.dt_max_s and np.isfinite(fr).all() and np.isfinite(gy).all())
         except (TypeError, ValueError):
             ok = False
         if not ok:
             return self._reject()
-        fr = np.clip(fr, self._f_lo, self._f_hi)
-        # direction-aware thrust model: a motor whose reference changed sign is reversing
-        sgn = np.where(fr > p.zero_thrust_n, 1.0, np.where(fr < -p.zero_thrust_n, -1.0, 0.0))
-        flip = (sgn != 0.0) & (self._last_sign != 0.0) & (sgn != self._last_sign)
-        self._rev_timer = np.where(flip, p.reversal_hold_s, np.maximum(self._rev_timer - dt, 0.0))
-        self._last_sign = np.where(sgn != 0.0, sgn, self._last_sign)
-        rev = self._rev_timer > 0.0
-        tau = np.where(rev, p.tau_f_reversal, p.tau_f)
-        sig_f = np.where(rev, p.sigma_f_reversal, p.sigma_f)
         if self._fresh:                       # first step after reset: thrusts start at the reference
-            self.x[K.IF:K.IH] = np.where(self._failed, 0.0, fr)
+            self.x[K.IF:K.IH] = np.where(self._failed, 0.0, np.clip(fr, self._f_lo, self._f_hi))
             self.P[K.IF:K.IH, K.IF:K.IH] = np.diag(np.full(N_MOTORS, p.sigma_f * p.sigma_f * p.tau_f / 2.0))
             self._fresh = False
-        x_old, P_old = self.x.copy(), self.P.copy()
-        ng = K.ekf_step(self.x, self.P, dt, fr, np.ascontiguousarray(gy), p.vehicle.mass_kg * acc,
-                        self._par, self._Apos, self._Aneg, tau, sig_f, self._failed, self._y)
-        if not (np.isfinite(self.x).all() and np.isfinite(self.P).all()):
-            self.x, self.P = x_old, P_old          # numerically broken step: keep the old state
+        L, L_lo, L_hi, sig = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
+        ok, ng = K.full_step(self.x, self.P, dt, fr, gy, acc, self._par, self._Apos, self._Aneg, self._failed,
+                             self._last_sign, self._rev_timer, self._count, self._cst, self._y, L, L_lo, L_hi, sig)
+        if not ok:                            # numerically broken step: the kernel kept the old state
             self.n_resets += 1
             return self._reject()
         self.n_gated += ng
-        # failure test L(h + n sigma) < threshold, confirmed over consecutive steps
-        h = self.x[K.IH:K.IH + N_MOTORS]
-        sig = np.sqrt(np.maximum(np.diag(self.P)[K.IH:K.IH + N_MOTORS], 0.0))
-        L_hi = logistic(h + p.n_sigma * sig, p.L_max)
-        hit = (L_hi < p.fail_threshold) & ~self._failed & (np.abs(fr) >= p.detect_min_thrust_n)
-        self._count = np.where(hit, self._count + 1, 0)
-        new = [int(i) for i in np.flatnonzero(self._count >= p.confirm_steps)]
-        room = p.max_failures - int(self._failed.sum())
-        if len(new) > room:              # keep the most certain ones
-            new = sorted(new, key=lambda i: L_hi[i])[:max(room, 0)]
-        for i in new:
-            self.set_failed(i)
-        est = self._estimate(new, h, sig)
+        new = []
+        if self._count.max() >= p.confirm_steps:
+            new = [int(i) for i in np.flatnonzero(self._count >= p.confirm_steps)]
+            room = p.max_failures - int(self._failed.sum())
+            if len(new) > room:              # keep the most certain ones
+                new = sorted(new, key=lambda i: L_hi[i])[:max(room, 0)]
+            for i in new:
+                self.set_failed(i)
+        est = HealthEstimate(L, L_lo, L_hi, self._failed.copy(), new, self.x[K.IH:K.IH + N_MOTORS].copy(), sig,
+                             self.x[K.IF:K.IH].copy(), self.x[:3].copy(), self._y.copy(), False,
+                             self.n_rejected, self.n_gated)
         self._last = est
         return est
 

@@ -326,3 +326,65 @@ def ekf_step(x, P, dt, f_ref, gyro, T_meas, par, Apos, Aneg, tau, sig_f, fixed, 
             P[i, j] = s
             P[j, i] = s
     return ngated
+
+
+# constants vector of full_step
+(C_FLO, C_FHI, C_ZERO, C_HOLD, C_TAUF, C_TAUR, C_SIGF, C_SIGR, C_MASS, C_NSIG, C_THR, C_MINF, C_LMAX) = range(13)
+NC = 13
+
+
+@njit(cache=True)
+def full_step(x, P, dt, f_ref, gyro, acc_z, par, Apos, Aneg, failed, last_sign, rev_timer, count, cst,
+              out_y, L, L_lo, L_hi, sig):
+    """Direction-aware noise, predict + update, failure test.  Returns (ok, n_gated).
+
+    ok is False when the step produced a non-finite state; x and P are then restored."""
+    fr = np.empty(6)
+    tau = np.empty(6)
+    sgf = np.empty(6)
+    for i in range(6):
+        v = f_ref[i]
+        if v < cst[C_FLO]:
+            v = cst[C_FLO]
+        elif v > cst[C_FHI]:
+            v = cst[C_FHI]
+        fr[i] = v
+        s = 1.0 if v > cst[C_ZERO] else (-1.0 if v < -cst[C_ZERO] else 0.0)
+        if s != 0.0 and last_sign[i] != 0.0 and s != last_sign[i]:
+            rev_timer[i] = cst[C_HOLD]          # reference changed sign: the motor is reversing
+        else:
+            rev_timer[i] = max(rev_timer[i] - dt, 0.0)
+        if s != 0.0:
+            last_sign[i] = s
+        if rev_timer[i] > 0.0:
+            tau[i] = cst[C_TAUR]
+            sgf[i] = cst[C_SIGR]
+        else:
+            tau[i] = cst[C_TAUF]
+            sgf[i] = cst[C_SIGF]
+    x0 = x.copy()
+    P0 = P.copy()
+    ng = ekf_step(x, P, dt, fr, gyro, cst[C_MASS] * acc_z, par, Apos, Aneg, tau, sgf, failed, out_y)
+    ok = True
+    for i in range(NX):
+        if not np.isfinite(x[i]):
+            ok = False
+        for j in range(NX):
+            if not np.isfinite(P[i, j]):
+                ok = False
+    if not ok:
+        x[:] = x0
+        P[:, :] = P0
+    lmax = cst[C_LMAX]
+    for i in range(6):
+        h = x[IH + i]
+        s = np.sqrt(max(P[IH + i, IH + i], 0.0))
+        sig[i] = s
+        L[i] = logistic(h, lmax)
+        L_lo[i] = logistic(h - cst[C_NSIG] * s, lmax)
+        L_hi[i] = logistic(h + cst[C_NSIG] * s, lmax)
+        if ok and (not failed[i]) and L_hi[i] < cst[C_THR] and abs(fr[i]) >= cst[C_MINF]:
+            count[i] += 1
+        else:
+            count[i] = 0
+    return ok, ng
