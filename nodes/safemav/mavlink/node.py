@@ -371,8 +371,12 @@ class MavlinkNode(SafemavNode):
             if tr == "stopped":
                 self._stale += 1
                 self.diag.count("streaming_stops")
-                self._event(WARN, f"no fresh setpoint for {self.p.max_command_age_s} s: streaming stopped, "
+                if self.mode == "OFFBOARD":   # it matters: PX4's offboard-loss failsafe will act
+                    self._event(WARN, f"no fresh setpoint for {self.p.max_command_age_s} s: streaming stopped, "
                                       "PX4 offboard-loss failsafe takes over")
+                else:
+                    self._throttled_event(OK, f"no fresh setpoint for {self.p.max_command_age_s} s: "
+                                              f"streaming stopped (FCU in {self.mode})", log_only=True)
                 self._update_status()
                 self._publish_state()
             if payload is None:
