@@ -352,3 +352,40 @@ def test_imu_lever_arm_and_mounting_rotation():
     np.testing.assert_allclose(s.acc_B, C_SB @ a_B, atol=1e-4)       # (+ tiny drag of the fall)
     np.testing.assert_allclose(s.gyro_B, C_SB @ w, atol=1e-12)
     assert s.acc_B[1] == pytest.approx(0.1 * 9.0, rel=1e-3)    # -w^2 r along x_B = -y_S
+
+
+def test_body_drag_terminal_velocity():
+    pp = quiet_params()
+    pp = dataclasses.replace(pp, ground=dataclasses.replace(pp.ground, enabled=False))
+    p = airborne(pp, z=5000.0)
+    p.step_n(DT, np.zeros(6), 30000)
+    cda = pp.drag.body_cda_m2[2]
+    v_term = np.sqrt(2 * p.mass_kg * G / (pp.drag.air_density_kgm3 * cda))
+    assert p.state.v_WB[2] == pytest.approx(-v_term, rel=1e-3)
+
+
+def test_rotor_and_body_drag_force_in_forward_flight():
+    p = airborne(quiet_params(rotor_height_m=0.0))
+    w = p.mass_kg * G
+    for _ in range(800):
+        p.step_thrust(DT, np.full(6, w / 6))
+        p.set_state(v_WB=[2.0, 0.0, 0.0], q_WB=[0, 0, 0, 1], w_B=[0, 0, 0])
+    s = p.state
+    d = p.params.drag
+    expected = -(d.rotor_drag_coeff * np.abs(s.omega).sum() * 2.0 + 0.5 * d.air_density_kgm3 * d.body_cda_m2[0] * 4.0)
+    assert s.specific_force_B[0] * p.mass_kg == pytest.approx(expected, rel=2e-3)
+
+
+def test_gusts_have_the_configured_spread():
+    pp = quiet_params()
+    pp = dataclasses.replace(pp, wind=dataclasses.replace(pp.wind, steady_mps=(3.0, 0.0, 0.0),
+                                                           gust_sigma_mps=(1.0, 0.5, 0.2),
+                                                           gust_length_m=(5.0, 5.0, 5.0)))
+    p = Plant(Vehicle(), pp, seed=3)                 # resting on the ground: air speed = wind
+    W = []
+    for _ in range(60):
+        p.step_n(DT, np.zeros(6), 500)
+        W.append(p.state.wind_W)
+    W = np.array(W)
+    assert np.mean(W[:, 0]) == pytest.approx(3.0, abs=0.5)
+    assert np.std(W, axis=0) == pytest.approx([1.0, 0.5, 0.2], rel=0.35)
