@@ -47,6 +47,19 @@ def bench(name: str = "bridge", quick: bool = False) -> dict:
                                    "rates.odometry_hz": 1000.0}, context=ctx)
     pub_node = rclpy.create_node("bench_publisher", context=ctx)
     pub = pub_node.create_publisher(Odometry, "/odometry", 20)
+    # breakdown: when the bridge's callback sees each message (by CDR bytes)
+    seen_bridge: dict = {}
+    orig = bridge._on_topic
+
+    def timed(t, raw):
+        if t.name == "/odometry":
+            seen_bridge[bytes(raw)] = time.perf_counter()
+        orig(t, raw)
+    bridge._on_topic = timed
+    for sub_ in list(bridge.subscriptions):
+        if sub_.topic_name == "/odometry":
+            t_od = bridge.topics["/odometry"]
+            sub_.callback = lambda raw, t=t_od: timed(t, raw)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(bridge)
     ex.add_node(pub_node)
@@ -92,7 +105,7 @@ def bench(name: str = "bridge", quick: bool = False) -> dict:
         pub_node.destroy_node()
         ctx.try_shutdown()
         tmp.cleanup()
-    lat, dec, seen = [], [], set()
+    lat, dec, seen, ros_leg, zen_leg = [], [], set(), [], []
     for t_rx, raw in arrivals:
         t0 = time.perf_counter()
         msg = deserialize_message(raw, Odometry)
@@ -102,6 +115,10 @@ def bench(name: str = "bridge", quick: bool = False) -> dict:
             continue
         seen.add(i)
         lat.append(t_rx - msg.pose.pose.position.x)
+        tb = seen_bridge.get(raw)
+        if tb is not None:
+            ros_leg.append(tb - msg.pose.pose.position.x)
+            zen_leg.append(t_rx - tb)
     if not lat:
         raise RuntimeError("no message reached the ground station")
     ms = np.asarray(lat) * 1e3
@@ -115,8 +132,13 @@ def bench(name: str = "bridge", quick: bool = False) -> dict:
         "lost": int(n_msgs - ms.size),
         "rate_hz": rate_hz,
         "decode_median_us": float(np.median(dec) * 1e6),
+        "ros_to_bridge_median_ms": float(np.median(ros_leg) * 1e3) if ros_leg else None,
+        "ros_to_bridge_p99_ms": float(np.percentile(ros_leg, 99) * 1e3) if ros_leg else None,
+        "bridge_to_ground_median_ms": float(np.median(zen_leg) * 1e3) if zen_leg else None,
+        "bridge_to_ground_p99_ms": float(np.percentile(zen_leg, 99) * 1e3) if zen_leg else None,
         "path": "rclpy publish /odometry -> bridge (raw CDR) -> zenoh tls+mTLS+usrpwd+ACL loopback -> ground",
         "quick": quick,
+        "loadavg_1m": os.getloadavg()[0],
     }
 
 
