@@ -314,6 +314,11 @@ def test_attitude_mode_sends_px4_attitude_and_voltage_compensated_thrust(rig, ro
     c164, _ = C.collective_thrust_command(20.0, 16.4, Vehicle())
     assert c164 < c152 - 0.01
     assert ros.spin_until(lambda: abs(peer.snapshot("attitude_targets")[-1].msg.thrust - c164) < 1e-6, 5)
+    # a NaN thrust (a controller bug) is rejected, never sent as some default thrust
+    n = len(peer.snapshot("attitude_targets"))
+    rig.attitude(q_wb=q_wb, thrust_n=math.nan)
+    assert ros.spin_until(lambda: node.diag.counters.get("rejected_setpoints", 0) == 1, 5)
+    assert all(r.msg.thrust == pytest.approx(c164, abs=1e-6) for r in peer.snapshot("attitude_targets")[n:])
 
 
 def test_motor_mode_sends_mapped_commands_with_a_reversed_motor(rig, ros):
