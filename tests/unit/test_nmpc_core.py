@@ -368,3 +368,20 @@ def test_default_box_is_the_derived_propulsion_box_rounded_down():
     assert p.u_max[0] <= hi[0] < p.u_max[0] + 0.1
     wider = with_(p, u_min=[-hi[0] - 0.05, -hi[0] - 0.05, -0.15, 5.0], u_max=[hi[0] + 0.05, hi[0] + 0.05, 0.15, 35.0])
     assert not box_corners_feasible(wider)
+
+
+def test_recovers_from_random_tumbling_starts(params):
+    """Roll up to ±143°, pitch ±46°, any yaw, ~2 m/s and ~2 rad/s: back to hover, never below the
+    start altitude minus 5 m (seeded; 12/12 of a wider sample recovered in development)."""
+    rng = np.random.default_rng(11)
+    n = Nmpc(params)
+    for _ in range(6):
+        n.reset()
+        x = hover_state([0, 0, 5])
+        x[3:7] = quat.from_euler(rng.uniform(-2.5, 2.5), rng.uniform(-0.8, 0.8), rng.uniform(-3, 3))
+        x[7:10] = rng.normal(size=3) * 2
+        x[10:13] = rng.normal(size=3) * 2
+        sc = CL.Scenario(r_start=(0, 0, 5), r_goal=(0, 0, 5), yaw_goal=0.0, t_step_s=0.0, duration_s=3.5)
+        tr = CL.run(n, sc, CL.Plant(), x0=x)
+        assert tr.settled and tr.x[:, 2].min() > 0.0
+        assert np.all(tr.u >= n.u_min - 1e-9) and np.all(tr.u <= n.u_max + 1e-9)
