@@ -54,3 +54,17 @@ def test_partial_motor_fault_is_survived_by_the_hold_controller():
         errs.append(np.linalg.norm(info.truth.r_WB - [0, 0, 1.5]))
     assert plant.state.efficiency[0] == 0.7
     assert max(errs) < 0.3 and errs[-1] < 0.05
+
+
+def test_identified_attitude_model_reproduces_the_emulated_loop():
+    """Thesis 3.4.2 on the emulator: eq 3.4 fits the PX4-like attitude loop, eq 3.3 damping is
+    positive, and the hover command falls with voltage (Fig 3.4)."""
+    from safemav.sim.identify import identify
+    r = identify(duration_s=8.0, seed=1, soc_levels=(1.0, 0.3))
+    for b in (r["b_theta"], r["b_phi"]):
+        assert b[0] > 10 and b[1] > 1 and b[2] > 0
+        wn, zeta = np.sqrt(b[0]), b[1] / (2 * np.sqrt(b[0]))
+        assert 3 < wn < 40 and 0.1 < zeta < 2
+    assert r["fit_r2_theta"] > 0.8 and r["fit_r2_phi"] > 0.8
+    assert 0.0 < r["c_x"] < 2.0 and 0.0 < r["c_y"] < 2.0
+    assert r["hover_command_slope_per_v"] < 0
