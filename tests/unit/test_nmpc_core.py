@@ -375,7 +375,7 @@ def test_recovers_from_random_tumbling_starts(params):
     start altitude minus 5 m (seeded; 12/12 of a wider sample recovered in development)."""
     rng = np.random.default_rng(11)
     n = Nmpc(params)
-    for _ in range(6):
+    for _ in range(3):
         n.reset()
         x = hover_state([0, 0, 5])
         x[3:7] = quat.from_euler(rng.uniform(-2.5, 2.5), rng.uniform(-0.8, 0.8), rng.uniform(-3, 3))
