@@ -177,7 +177,7 @@ class _Buffers:
         self.X = np.zeros((N + 1, nx))
         self.r_pred = np.zeros((N + 1, 3))
         self.q_cmd = np.zeros(4)
-        self.info = np.zeros(9)
+        self.info = np.zeros(12)
         self.qstat = np.zeros(3, dtype=np.int64)
 
 
@@ -201,6 +201,11 @@ class LinearMpc:
         self._buf = _Buffers(self.axes, self.N, self.nx)
         self._zero3 = np.zeros(3)
         self._refbuf = [np.zeros((self.N + 1, 3)) for _ in range(3)]
+        self._pwm_cache = (None, None)
+        ig = p.integral
+        self._integ = np.array([1.0 if ig.enabled else 0.0, ig.k_att, ig.k_thrust,
+                                p.integral_att_max_rad, p.integral_thrust_max, ig.active_err_max_m,
+                                p.dt_s])
         self.reset()
         # compile / warm the numba kernels once so the first real tick is not slow
         self.solve(MpcState(np.zeros(3), np.zeros(3), quat.IDENTITY.copy()), MpcReference(np.zeros(3)))
@@ -240,22 +245,6 @@ class LinearMpc:
             return buf
         raise ValueError("bad reference shape")
 
-    def _check_ref(self, ref: MpcReference):
-        try:
-            r = self._expand(ref.r_WB, self._refbuf[0])
-            v = self._expand(ref.v_WB, self._refbuf[1])
-            acc = self._expand(ref.a_WB, self._refbuf[2])
-            yaw = ref.yaw_rad
-            yaw0 = float(yaw) if np.ndim(yaw) == 0 else float(np.asarray(yaw, dtype=float).ravel()[0])
-            yr = float(ref.yaw_rate_rps)
-        except (ValueError, TypeError, IndexError):
-            return None
-        if not math.isfinite(float(r.sum()) + float(v.sum()) + float(acc.sum()) + yaw0 + yr):
-            return None
-        if max(abs(float(r.max())), abs(float(r.min()))) > 1e6:
-            return None
-        return r, v, acc, yaw0, yr
-
     def _hold_ref(self, r_WB_now):
         N1 = self.N + 1
         r0, yaw0 = self.last_good_ref if self.last_good_ref is not None else (r_WB_now, None)
@@ -277,7 +266,8 @@ class LinearMpc:
             a = np.asarray(a, dtype=float).reshape(n)
         return a if a.flags.c_contiguous else a.copy()
 
-    def _valid_state(self, state: MpcState):
+    def _shape_state(self, state: MpcState):
+        """Arrays of the right shape and type (values are checked in the kernel), or None."""
         try:
             r = self._vec(state.r_WB, 3)
             v = self._vec(state.v_WB, 3)
@@ -285,47 +275,82 @@ class LinearMpc:
             w = None if state.w_B is None else self._vec(state.w_B, 3)
         except (ValueError, TypeError, AttributeError):
             return None
-        s = float(r.sum()) + float(v.sum()) + float(q.sum()) + (0.0 if w is None else float(w.sum()))
-        if not math.isfinite(s) or max(abs(float(r.max())), abs(float(r.min()))) > 1e6:
+        return r, v, q, w
+
+    def _shape_ref(self, ref: MpcReference):
+        try:
+            r = self._expand(ref.r_WB, self._refbuf[0])
+            v = self._expand(ref.v_WB, self._refbuf[1])
+            acc = self._expand(ref.a_WB, self._refbuf[2])
+            yaw = ref.yaw_rad
+            yaw0 = float(yaw) if np.ndim(yaw) == 0 else float(np.asarray(yaw, dtype=float).ravel()[0])
+            yr = float(ref.yaw_rate_rps)
+        except (ValueError, TypeError, IndexError, AttributeError):
             return None
-        nq = math.sqrt(float(q @ q))
-        if not (0.5 < nq < 1.5):
+        if not math.isfinite(yr):
             return None
-        return r, v, q / nq, w
+        return r, v, acc, yaw0, yr
+
+    def _tick(self, r_WB, v_WB, q_WB, w_B, r_ref, v_ref, a_ref, yaw0):
+        b = self._buf
+        has_w = w_B is not None
+        _kernel.mpc_tick(self._coef, self.p.n_att, self.p.dt_s, r_WB, v_WB, q_WB,
+                         w_B if has_w else self._zero3, has_w, r_ref, v_ref, a_ref, yaw0,
+                         self.u_prev, self.u_I, self._integ, *self._const, self.p.max_iterations,
+                         *b.work, b.U, b.X, b.r_pred, b.q_cmd, b.info, b.qstat)
+        return b.info
 
     def _solve(self, state: MpcState, ref: MpcReference) -> MpcOutput:
         p = self.p
         N = self.N
         status = OK
-        st = self._valid_state(state)
+        st = self._shape_state(state)
         if st is None:
             return self._hover_output(None, STATE_INVALID | FALLBACK_HOVER)
         r_WB, v_WB, q_WB, w_B = st
-        rr = self._check_ref(ref)
+        # integration step of eq 3.27 from the estimate stamps (the core owns no clock)
+        stamp = state.stamp_s
+        dt_int = p.dt_s
+        if stamp is not None:
+            try:
+                stamp = float(stamp)
+            except (TypeError, ValueError):
+                stamp = None
+        if stamp is not None and math.isfinite(stamp):
+            if self.last_stamp is not None:
+                dt_int = min(max(stamp - self.last_stamp, 0.0), 5 * p.dt_s)
+        else:
+            stamp = None
+        self._integ[6] = dt_int
+        rr = self._shape_ref(ref)
         if rr is None:
             status |= REF_INVALID
             rr = self._hold_ref(r_WB)
         r_ref, v_ref, a_ref, yaw_ref0, yaw_rate_ref = rr
-        qx, qy, qz, qw = q_WB
-        yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-        if yaw_ref0 is None:
-            yaw_ref0 = yaw
+        if yaw_ref0 is None or not math.isfinite(yaw_ref0):
+            if not status & REF_INVALID:
+                status |= REF_INVALID
+                r_ref, v_ref, a_ref, yaw_ref0, yaw_rate_ref = self._hold_ref(r_WB)
+            if yaw_ref0 is None or not math.isfinite(yaw_ref0):
+                yaw_ref0 = quat.yaw(q_WB)
+        info = self._tick(r_WB, v_WB, q_WB, w_B, r_ref, v_ref, a_ref, yaw_ref0)
+        if info[9]:
+            return self._hover_output(None, STATE_INVALID | FALLBACK_HOVER)
+        if info[10]:
+            status |= REF_INVALID
+            r_ref, v_ref, a_ref, yaw_ref0, yaw_rate_ref = self._hold_ref(r_WB)
+            if yaw_ref0 is None:
+                yaw_ref0 = quat.yaw(q_WB)
+            info = self._tick(r_WB, v_WB, q_WB, w_B, r_ref, v_ref, a_ref, yaw_ref0)
+        if info[11]:   # |pitch| > 85 deg: the Euler model is meaningless near gimbal lock
+            return self._hover_output(yaw_ref0, status | STATE_INVALID | FALLBACK_HOVER)
+        if stamp is not None:
+            self.last_stamp = stamp
         if not status & REF_INVALID:
             self.last_good_ref = (r_ref[0].copy(), yaw_ref0)
-        if abs(2 * (qw * qy - qz * qx)) > 0.996:   # |pitch| > 85 deg: Euler model meaningless
-            return self._hover_output(yaw_ref0, status | STATE_INVALID | FALLBACK_HOVER)
-        # integral terms, eq 3.27: error N_r_B - N_r_B^r
-        ex = r_WB[0] - r_ref[0, 0]
-        ey = r_WB[1] - r_ref[0, 1]
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        self._integrate((cy * ex + sy * ey, -sy * ex + cy * ey, r_WB[2] - r_ref[0, 2]), state.stamp_s)
         b = self._buf
-        has_w = w_B is not None
-        _kernel.mpc_tick(self._coef, self.p.n_att, p.dt_s, r_WB, v_WB, q_WB,
-                         w_B if has_w else self._zero3, has_w, r_ref, v_ref, a_ref, yaw_ref0,
-                         self.u_prev, self.u_I, *self._const, p.max_iterations, *b.work,
-                         b.U, b.X, b.r_pred, b.q_cmd, b.info, b.qstat)
-        info = b.info
+        yaw = float(info[2])
+        cy, sy = math.cos(yaw), math.sin(yaw)
         qs = (int(b.qstat[0]), int(b.qstat[1]), int(b.qstat[2]))
         U = b.U
         q_cmd = b.q_cmd.copy()
@@ -361,13 +386,14 @@ class LinearMpc:
             thrust /= max(tz, 0.3)
         thrust = min(max(thrust, 0.0), self._f_max)
         volt = state.voltage_v
-        if volt is None or not (math.isfinite(volt) and volt > 0):
+        if volt is None or not (isinstance(volt, (int, float, np.floating)) and math.isfinite(volt)
+                                and volt > 0):
             volt = p.thrust.nominal_voltage_v
         yaw_rate_cmd = yaw_rate_ref + p.yaw_rate_gain * _wrap(yaw_ref0 - yaw)
         slack_max = float(info[3])
         return MpcOutput(q_WB_cmd=q_cmd, roll_cmd_rad=rc, pitch_cmd_rad=pc, yaw_cmd_rad=yc,
                          yaw_rate_cmd_rps=float(yaw_rate_cmd), thrust_n=thrust,
-                         thrust_normalized=self._normalized(thrust, volt),
+                         thrust_normalized=self._normalized(thrust, float(volt)),
                          u_N=u_cmd, u_integral=self.u_I.copy(), predicted_x_N=X, predicted_r_WB=r_pred,
                          slack_active=slack_max > 1e-5, slack_max=slack_max, status=status,
                          qp_status=qs, iterations=int(info[4]))
@@ -378,32 +404,15 @@ class LinearMpc:
             # scalar fast path of eq 2.8 / 2.9 (same as thrust.normalized_thrust)
             prop = p.vehicle.propulsion
             w = math.sqrt(max(thrust, 0.0) / N_MOTORS / prop.k_T_pos)
-            a2, a1, a0 = prop.pwm_coefficients(volt)
+            if volt != self._pwm_cache[0]:
+                self._pwm_cache = (volt, prop.pwm_coefficients(volt))
+            a2, a1, a0 = self._pwm_cache[1]
             if abs(a2) < 1e-12:
                 c = (w - a0) / a1
             else:
                 c = (-a1 + math.sqrt(max(a1 * a1 - 4 * a2 * (a0 - w), 0.0))) / (2 * a2)
             return min(max(c, 0.0), 1.0) if w > 0 else 0.0
         return float(normalized_thrust(thrust, volt, p))
-
-    def _integrate(self, e_N: np.ndarray, stamp_s) -> None:
-        p = self.p
-        if not p.integral.enabled:
-            self.u_I[:] = 0.0
-            return
-        if stamp_s is not None and math.isfinite(stamp_s):
-            dt = p.dt_s if self.last_stamp is None else stamp_s - self.last_stamp
-            self.last_stamp = stamp_s
-            dt = min(max(dt, 0.0), 5 * p.dt_s)
-        else:
-            dt = p.dt_s
-        if float(np.linalg.norm(e_N)) > p.integral.active_err_max_m:
-            return
-        ka, kt = p.integral.k_att, p.integral.k_thrust
-        amax, tmax = p.integral_att_max_rad, p.integral_thrust_max
-        self.u_I[0] = min(max(self.u_I[0] - ka * e_N[0] * dt, -amax), amax)
-        self.u_I[1] = min(max(self.u_I[1] + ka * e_N[1] * dt, -amax), amax)
-        self.u_I[2] = min(max(self.u_I[2] - kt * e_N[2] * dt, -tmax), tmax)
 
     def _hover_output(self, yaw_ref, status: int) -> MpcOutput:
         p = self.p

@@ -349,16 +349,49 @@ def _quat_from_axes(x0, x1, x2, y0, y1, y2, z0, z1, z2, q):
 
 @njit(cache=True)
 def mpc_tick(coef, n_att, dt, r_WB, v_WB, q_WB, w_B, has_w, r_ref, v_ref, a_ref, yaw_cmd,
-             u_prev, uI, Hinvs, J1s, R1s, inits, Cps, Cis, Cvs, Fxs, FxrTs, rs, rds, lams, b0s, Bxs, los, his,
+             u_prev, uI, integ, Hinvs, J1s, R1s, inits, Cps, Cis, Cvs, Fxs, FxrTs, rs, rds, lams, b0s, Bxs, los, his,
              Phis, Gams, dims, max_iter,
              gs, bs, xs, acts, us, Js, Rs, works, refbuf, x0s, Xrs, Urs,
              U, X, r_pred, q_cmd, info, qstat):
     """Returns nothing; fills U (N,3) QP inputs, X (N+1,nx), r_pred (N+1,3), q_cmd (4),
-    info = [roll, pitch, yaw, slack_max, iterations, t_W_z, roll_cmd, pitch_cmd, yaw_cmd_out]
-    and qstat (3) per-axis solver status.  The integral uI is added to U[0] for q_cmd only.
+    info = [roll, pitch, yaw, slack_max, iterations, t_W_z, roll_cmd, pitch_cmd, yaw_cmd_out,
+    state_bad, ref_bad, near_gimbal_lock] and qstat (3) per-axis solver status.
+
+    Input checks happen here (cheap in numba): a non-finite / absurd state sets info[9] and a
+    non-finite / absurd reference info[10], |pitch| > 85 deg info[11]; the tick then returns
+    without touching anything.  Otherwise the bounded integral uI (eq 3.27) is advanced with
+    integ = [enabled, k_att, k_thrust, att_max, thrust_max, err_max, dt] and the QPs solved;
+    uI is added to U[0] for q_cmd only.
     """
     N = U.shape[0]
-    qx, qy, qz, qw = q_WB[0], q_WB[1], q_WB[2], q_WB[3]
+    info[9] = 0.0
+    info[10] = 0.0
+    info[11] = 0.0
+    acc = 0.0
+    big = 0.0
+    for i in range(3):
+        acc += r_WB[i] + v_WB[i] + q_WB[i]
+        big = max(big, abs(r_WB[i]))
+        if has_w:
+            acc += w_B[i]
+    acc += q_WB[3]
+    nq = math.sqrt(q_WB[0] ** 2 + q_WB[1] ** 2 + q_WB[2] ** 2 + q_WB[3] ** 2)
+    if not (math.isfinite(acc) and big <= 1e6 and nq > 0.5 and nq < 1.5):
+        info[9] = 1.0
+        return
+    acc = yaw_cmd
+    big = 0.0
+    for k in range(N + 1):
+        for i in range(3):
+            acc += r_ref[k, i] + v_ref[k, i] + a_ref[k, i]
+            big = max(big, abs(r_ref[k, i]))
+    if not (math.isfinite(acc) and big <= 1e6):
+        info[10] = 1.0
+        return
+    qx, qy, qz, qw = q_WB[0] / nq, q_WB[1] / nq, q_WB[2] / nq, q_WB[3] / nq
+    if abs(2 * (qw * qy - qz * qx)) > 0.996:
+        info[11] = 1.0
+        return
     roll = math.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
     sp_ = 2 * (qw * qy - qz * qx)
     sp_ = min(1.0, max(-1.0, sp_))
@@ -401,6 +434,20 @@ def mpc_tick(coef, n_att, dt, r_WB, v_WB, q_WB, w_B, has_w, r_ref, v_ref, a_ref,
     if n_att == 2:
         _gradient(refbuf[3, :N + 1], dt, refbuf[4, :N + 1])
         _gradient(refbuf[8, :N + 1], dt, refbuf[9, :N + 1])
+    # integral terms, eq 3.27: error N_r_B - N_r_B^r = -(reference relative to the body, k = 0)
+    if integ[0] > 0.0:
+        ex = -refbuf[0, 0]
+        ey = -refbuf[5, 0]
+        ez = -refbuf[10, 0]
+        if math.sqrt(ex * ex + ey * ey + ez * ez) <= integ[5]:
+            dti = integ[6]
+            uI[0] = min(max(uI[0] - integ[1] * ex * dti, -integ[3]), integ[3])
+            uI[1] = min(max(uI[1] + integ[1] * ey * dti, -integ[3]), integ[3])
+            uI[2] = min(max(uI[2] - integ[2] * ez * dti, -integ[4]), integ[4])
+    else:
+        uI[0] = 0.0
+        uI[1] = 0.0
+        uI[2] = 0.0
     # x0, Xr, Ur per axis
     for j in range(2):
         o = 0 if j == 0 else 5
