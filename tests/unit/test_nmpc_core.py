@@ -385,3 +385,29 @@ def test_recovers_from_random_tumbling_starts(params):
         tr = CL.run(n, sc, CL.Plant(), x0=x)
         assert tr.settled and tr.x[:, 2].min() > 0.0
         assert np.all(tr.u >= n.u_min - 1e-9) and np.all(tr.u <= n.u_max + 1e-9)
+
+
+def test_tracks_a_sampled_circle_with_feedforward(params):
+    """Time-varying reference via from_samples (r, v, thrust feed-forward): 1 m circle at 1.5 m/s."""
+    n = Nmpc(params)
+    w, R = 1.5, 1.0
+    ts = np.arange(0.0, 10.0, 0.05)
+    r = np.stack([R * np.cos(w * ts), R * np.sin(w * ts), np.ones_like(ts)], axis=1)
+    v = np.stack([-R * w * np.sin(w * ts), R * w * np.cos(w * ts), 0 * ts], axis=1)
+    a = np.stack([-R * w * w * np.cos(w * ts), -R * w * w * np.sin(w * ts), 0 * ts], axis=1)
+    uff = np.zeros((len(ts), 4))
+    uff[:, 3] = params.vehicle.mass_kg * np.linalg.norm(a + [0, 0, 9.81], axis=1)
+    x = hover_state([R, 0, 1])
+    x[7:10] = [0, R * w, 0]
+    plant, errs = CL.Plant(), []
+    for k in range(400):
+        t = k * 0.01
+        ref = NmpcReference.from_samples(t, ts, r, params, v=v, u_ff=uff)
+        assert np.allclose(ref.r[0], [R * math.cos(w * t), R * math.sin(w * t), 1.0], atol=2e-2)
+        s = n.solve(x, ref)
+        assert not s.fallback
+        for _ in range(10):
+            x = plant.step(x, s.u0)
+        tt = t + 0.01
+        errs.append(np.linalg.norm(x[0:3] - [R * math.cos(w * tt), R * math.sin(w * tt), 1.0]))
+    assert max(errs[150:]) < 0.03
