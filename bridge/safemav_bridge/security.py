@@ -14,7 +14,8 @@
 Private files are mode 0600, the directory 0700. Nothing here is ever committed (the default
 directory ``.cache/safemav/bridge`` is gitignored). To deploy, copy ``ca.pem``, ``bridge.*``,
 ``users.txt`` and ``secrets.json`` to the vehicle and ``ca.pem``, ``gcs.*``, ``secrets.json`` to
-the ground station.
+the ground station (an observer needs only ``ca.pem``, ``observer.*`` and a ``secrets.json``
+holding just its own password: ``{"users": {"observer": "..."}}``).
 """
 from __future__ import annotations
 
@@ -135,7 +136,10 @@ def load_secrets(keys_dir: str | os.PathLike | None, role: str) -> dict:
     try:
         s = json.loads((d / "secrets.json").read_text())
         pw = s["users"][role]
-        ck = bytes.fromhex(s["command_key"])
+        # the read-only observer needs no command key (give it a secrets.json without one)
+        ck = bytes.fromhex(s["command_key"]) if role != "observer" or "command_key" in s else None
+        if ck is not None and len(ck) < 16:
+            raise ValueError("command key too short")
     except (OSError, ValueError, KeyError, TypeError):
         raise KeysMissing(d, ["a valid secrets.json"]) from None
     return {"dir": d, "user": role, "password": pw, "command_key": ck}

@@ -112,3 +112,16 @@ def test_parse_goto():
     assert gcs.parse_goto("1,2,3,90")[3] == pytest.approx(np.pi / 2)
     with pytest.raises(ValueError):
         gcs.parse_goto("1 2")
+
+
+def test_observer_needs_no_command_key(keys, tmp_path):
+    d = tmp_path / "obs"
+    d.mkdir()
+    for n in ("ca.pem", "observer.pem", "observer.key"):
+        (d / n).write_bytes((keys / n).read_bytes())
+    pw = json.loads((keys / "secrets.json").read_text())["users"]["observer"]
+    (d / "secrets.json").write_text(json.dumps({"users": {"observer": pw}}))
+    s = security.load_secrets(d, "observer")
+    assert s["command_key"] is None and s["password"] == pw
+    with pytest.raises(security.KeysMissing):
+        security.load_secrets(d, "gcs")
