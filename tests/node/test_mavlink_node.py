@@ -453,3 +453,54 @@ def test_malformed_input_never_stops_the_node(rig, ros):
     # the node still talks to the real FCU, not to the intruder
     h = len(peer.snapshot("heartbeats"))
     assert ros.spin_until(lambda: len(peer.snapshot("heartbeats")) > h, 5)
+
+
+def test_arm_and_offboard_on_a_multithreaded_executor(ros):
+    # the services are coroutines in their own callback group: with several executor threads the
+    # ACK handling and the service run concurrently (state under one lock)
+    import threading as th
+
+    from rclpy.executors import MultiThreadedExecutor
+    port = free_port()
+    node = MavlinkNode(overrides={"url": f"udpin:127.0.0.1:{port}", "command_timeout_s": 0.3}, context=ros.context)
+    probe = __import__("rclpy").create_node("mt_probe", context=ros.context)
+    ex = MultiThreadedExecutor(num_threads=3, context=ros.context)
+    ex.add_node(node)
+    ex.add_node(probe)
+    stop = th.Event()
+
+    def spin():
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.02)
+    spinner = th.Thread(target=spin, daemon=True)
+    peer = Px4LikePeer(f"udpout:127.0.0.1:{port}").start()
+    pub = probe.create_publisher(AttitudeThrust, topics.ATTITUDE_SETPOINT, QOS_STREAM)
+
+    def send():
+        m = AttitudeThrust()
+        m.header.stamp = probe.get_clock().now().to_msg()
+        m.q_wb.w, m.thrust_n = 1.0, 10.0
+        pub.publish(m)
+    probe.create_timer(0.02, send)
+    cli = probe.create_client(Arm, topics.SRV_ARM)
+    spinner.start()
+    try:
+        assert cli.wait_for_service(timeout_sec=5)
+        end = time.monotonic() + 5
+        while not (node.monitor.connected and node.gate.fresh(node.now_s())) and time.monotonic() < end:
+            time.sleep(0.02)
+        peer.drop_commands[mavlink.MAV_CMD_COMPONENT_ARM_DISARM] = 1     # one retry on the way
+        fut = cli.call_async(Arm.Request(arm=True))
+        end = time.monotonic() + 10
+        while not fut.done() and time.monotonic() < end:
+            time.sleep(0.02)
+        assert fut.done() and fut.result().success, fut.result() if fut.done() else "no answer"
+        assert peer.state.armed and peer.mode == "OFFBOARD"
+    finally:
+        stop.set()
+        spinner.join(3)
+        peer.close()
+        node.close()
+        ex.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        probe.destroy_node()

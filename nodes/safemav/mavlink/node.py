@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 import queue
+import threading
 import time
 
 import numpy as np
@@ -93,6 +94,9 @@ class MavlinkNode(SafemavNode):
         self._fcu_clock = FcuClock(p.imu_stamp)
         self._futures: dict[int, Future] = {}
         self._mode_waiters: list = []     # (mode name, future, monotonic deadline)
+        # command state is shared by the service coroutines (own callback group) and the node thread:
+        # one lock, so a MultiThreadedExecutor is safe too (run_node uses a single thread)
+        self._cmd_lock = threading.RLock()
         self.armed = False
         self.custom_mode = 0
         self.mode = "UNKNOWN"
@@ -196,7 +200,7 @@ class MavlinkNode(SafemavNode):
         if changed and tr is None:
             self._event(OK, f"FCU {'armed' if armed else 'disarmed'}, mode {mode}")
         self.armed, self.custom_mode, self.mode = armed, cm, mode
-        if self._mode_waiters:
+        with self._cmd_lock:
             keep = []
             for name, fut, deadline in self._mode_waiters:
                 if name == mode and not fut.done():
@@ -295,12 +299,13 @@ class MavlinkNode(SafemavNode):
 
     def _on_command_ack(self, msg, t_mono, rx_time) -> None:
         res = int(msg.result)
-        pc, done, accepted = self.tracker.on_ack(int(msg.command), res, time.monotonic())
-        if pc is None:
-            self.diag.count("unexpected_acks")
-            return
-        if done:
-            self._finish(pc.command, accepted, C.MAV_RESULT.get(res, str(res)))
+        with self._cmd_lock:
+            pc, done, accepted = self.tracker.on_ack(int(msg.command), res, time.monotonic())
+            if pc is None:
+                self.diag.count("unexpected_acks")
+                return
+            if done:
+                self._finish(pc.command, accepted, C.MAV_RESULT.get(res, str(res)))
 
     _handlers = {
         "HEARTBEAT": _on_heartbeat,
@@ -422,15 +427,16 @@ class MavlinkNode(SafemavNode):
     def _command(self, command: int, params) -> Future:
         fut = Future()
         params = list(params) + [0.0] * (7 - len(params))
-        pc = self.tracker.start(command, params, time.monotonic())
-        if pc is None:
-            fut.set_result((False, "busy: the same command is still waiting for its ACK"))
-            return fut
-        if not self.monitor.connected:
-            self.tracker.cancel(command)
-            fut.set_result((False, f"FCU link {self.monitor.state}"))
-            return fut
-        self._futures[command] = fut
+        with self._cmd_lock:
+            pc = self.tracker.start(command, params, time.monotonic())
+            if pc is None:
+                fut.set_result((False, "busy: the same command is still waiting for its ACK"))
+                return fut
+            if not self.monitor.connected:
+                self.tracker.cancel(command)
+                fut.set_result((False, f"FCU link {self.monitor.state}"))
+                return fut
+            self._futures[command] = fut
         self._send_command(pc)
         return fut
 
@@ -440,9 +446,10 @@ class MavlinkNode(SafemavNode):
         self.diag.count("commands_sent")
 
     def _finish(self, command: int, ok: bool, text: str) -> None:
-        fut = self._futures.pop(command, None)
-        if fut is not None and not fut.done():
-            fut.set_result((ok, text))
+        with self._cmd_lock:
+            fut = self._futures.pop(command, None)
+            if fut is not None and not fut.done():
+                fut.set_result((ok, text))
 
     async def _set_mode(self, main: int, sub: int = 0):
         return await self._command(C.MAV_CMD_DO_SET_MODE, [C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub])
@@ -450,10 +457,11 @@ class MavlinkNode(SafemavNode):
     def _wait_mode(self, name: str, timeout_s: float) -> Future:
         """A future that becomes True when an FCU heartbeat reports mode ``name`` (False on timeout)."""
         fut = Future()
-        if self.mode == name:
-            fut.set_result(True)
-        else:
-            self._mode_waiters.append((name, fut, time.monotonic() + timeout_s))
+        with self._cmd_lock:
+            if self.mode == name:
+                fut.set_result(True)
+            else:
+                self._mode_waiters.append((name, fut, time.monotonic() + timeout_s))
         return fut
 
     async def _enter_offboard(self):
@@ -506,14 +514,12 @@ class MavlinkNode(SafemavNode):
     def _poll(self) -> None:
         try:
             t = time.monotonic()
-            for action, pc in self.tracker.poll(t):
-                if action == "resend":
-                    self.diag.count("command_retries")
-                    self._send_command(pc)
-                else:
-                    self.diag.count("command_timeouts")
-                    self._finish(pc.command, False, f"no COMMAND_ACK after {pc.attempts} attempts")
-            if self._mode_waiters:
+            with self._cmd_lock:
+                actions = self.tracker.poll(t)
+                for action, pc in actions:
+                    if action == "timeout":
+                        self.diag.count("command_timeouts")
+                        self._finish(pc.command, False, f"no COMMAND_ACK after {pc.attempts} attempts")
                 keep = []
                 for name, fut, deadline in self._mode_waiters:
                     if t >= deadline:
@@ -522,14 +528,19 @@ class MavlinkNode(SafemavNode):
                     else:
                         keep.append((name, fut, deadline))
                 self._mode_waiters = keep
+            for action, pc in actions:
+                if action == "resend":
+                    self.diag.count("command_retries")
+                    self._send_command(pc)
             tr = self.monitor.poll(t)
             if tr is not None:
                 self._event(ERROR, f"FCU link lost: no heartbeat for {self.p.heartbeat_timeout_s} s; "
                                        "reconnecting")
                 self.link.request_reconnect()
-                for cmd in list(self._futures):
-                    self.tracker.cancel(cmd)
-                    self._finish(cmd, False, "FCU link lost")
+                with self._cmd_lock:
+                    for cmd in list(self._futures):
+                        self.tracker.cancel(cmd)
+                        self._finish(cmd, False, "FCU link lost")
                 self._update_status()
                 self._publish_state()
         except Exception as e:
