@@ -146,7 +146,6 @@ class Px4Emulator:
         self._peers: list[tuple[str, int]] = []
         if bind is not None:
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             s.bind(bind)
             s.setblocking(False)
             self._sock = s
