@@ -5,5 +5,5 @@ nmpc:
     horizon_steps: 200
     dt_s: 0.01
     rate_hz: 100.0
-    deadline_ms: 10.0
+    deadline_ms: 40.0                      # core fallback only beyond this; ticks over 10 ms are counted as misses
     state_timeout_s: 0.1

@@ -25,7 +25,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    rclpy.init(args=["safemav"])
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(args=["safemav"], signal_handler_options=SignalHandlerOptions.NO)  # our handlers, our order
     ex = SingleThreadedExecutor()
     nodes = []
     code = 0
@@ -44,8 +45,10 @@ def main(argv: list[str] | None = None) -> int:
             ex.add_node(node)
         print(f"process {spec['name']}: {len(nodes)} node(s) up: {', '.join(n.get_name() for n in nodes)}",
               flush=True)
-        while not stop.is_set() and rclpy.ok():
-            ex.spin_once(timeout_sec=0.05)
+        from safemav.common.rosnode import spin_guarded
+        errors = spin_guarded(ex, stop, nodes[0].get_logger() if nodes else rclpy.logging.get_logger("process"))
+        if errors:
+            print(f"process {spec['name']}: {errors} callback error(s) were caught and logged", flush=True)
     except Exception:
         traceback.print_exc()
         code = 1

@@ -153,6 +153,11 @@ def run_scenario(args) -> int:
     metrics["process_exit_codes"] = codes
     if failure:
         metrics["failure"] = failure
+    try:
+        import numpy as np
+        np.savez_compressed(out / "series.npz", **{k: v for k, v in series.items() if isinstance(v, np.ndarray)})
+    except OSError as e:
+        print(f"safemav: could not save series.npz: {e}", file=sys.stderr)
     mcap = out / "flight.mcap"
     doc = {"scenario": name, "seed": args.seed, "completed": completed, "metrics": metrics}
     (out / "metrics.json").write_text(json.dumps(doc, indent=2, default=_jsonable))

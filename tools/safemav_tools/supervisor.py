@@ -25,7 +25,8 @@ class Supervisor:
         from safemav.common.rosnode import QOS_LATCHED, QOS_STREAM
 
         self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=domain_id)
+        from rclpy.signals import SignalHandlerOptions
+        rclpy.init(context=self.ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node("supervisor", context=self.ctx,
                          parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
         self.ex = SingleThreadedExecutor(context=self.ctx)
@@ -150,7 +151,10 @@ class Supervisor:
             if k in ("mission", "events", "fcu"):
                 out[k] = list(rows)
             else:
-                out[k] = np.array(rows, dtype=float) if rows else np.zeros((0, 1))
+                a = np.array(rows, dtype=float) if rows else np.zeros((0, 1))
+                if len(a) > 1:
+                    a = a[np.argsort(a[:, 0], kind="stable")]    # arrival order is not stamp order
+                out[k] = a
         return out
 
     def close(self) -> None:

@@ -19,6 +19,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 
@@ -32,7 +33,18 @@ QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20, reliability=R
 QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-OK, WARN, ERROR, STALE = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR, DiagnosticStatus.STALE
+OK, WARN, ERROR, STALE = 0, 1, 2, 3      # diagnostic_msgs/DiagnosticStatus levels
+
+
+def _level(level) -> bytes:
+    """DiagnosticStatus.level is a ROS byte (Python bytes of length 1)."""
+    if isinstance(level, (bytes, bytearray)):
+        return bytes(level[:1])
+    return bytes([int(level)])
+
+
+def _level_int(level) -> int:
+    return level[0] if isinstance(level, (bytes, bytearray)) else int(level)
 
 
 def stamp_to_s(stamp) -> float:
@@ -89,18 +101,24 @@ class Diagnostics:
 
     def event(self, level, message: str) -> None:
         """A one-off event (failure detected, strategy switched…): logged and published at once."""
-        log = {OK: self.node.get_logger().info, WARN: self.node.get_logger().warning}.get(
-            level, self.node.get_logger().error)
-        log(message)
+        # rclpy ties a severity to each logging call site: one call site per severity
+        logger = self.node.get_logger()
+        level = _level_int(level)
+        if level == OK:
+            logger.info(message)
+        elif level == WARN:
+            logger.warning(message)
+        else:
+            logger.error(message)
         self.count("events")
-        st = DiagnosticStatus(level=level, name=f"{self.name}/event", message=message,
+        st = DiagnosticStatus(level=_level(level), name=f"{self.name}/event", message=message,
                               hardware_id="safemav")
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.node.get_clock().now().to_msg()
         self.pub.publish(arr)
 
     def publish(self) -> None:
-        st = DiagnosticStatus(level=self.level, name=self.name, message=self.message, hardware_id="safemav")
+        st = DiagnosticStatus(level=_level(self.level), name=self.name, message=self.message, hardware_id="safemav")
         st.values = [KeyValue(key=k, value=str(v)) for k, v in sorted(self.counters.items())]
         st.values += [KeyValue(key=k, value=v) for k, v in sorted(self.values.items())]
         arr = DiagnosticArray(status=[st])
@@ -168,10 +186,29 @@ def _defaults_or_none(cls) -> dict:
     return out
 
 
+def spin_guarded(ex, stop: threading.Event, logger, timeout_s: float = 0.05) -> int:
+    """Spin until ``stop``; an exception escaping a callback is logged (the first few in full) and
+    counted instead of ending the process: no input may kill a node. Returns the error count."""
+    import traceback
+    errors = 0
+    while not stop.is_set() and rclpy.ok():
+        try:
+            ex.spin_once(timeout_sec=timeout_s)
+        except (KeyboardInterrupt, SystemExit):
+            raise
+        except Exception as e:  # noqa: BLE001 - the node must survive its own bugs and bad inputs
+            errors += 1
+            if errors <= 5:
+                logger.error(f"callback raised (kept running): {traceback.format_exc()}")
+            elif errors in (10, 100, 1000) or errors % 10000 == 0:
+                logger.error(f"{errors} callback errors so far; last: {e!r}")
+    return errors
+
+
 def run_node(node_cls, argv: list[str] | None = None) -> int:
     """``main()`` of a ``ros2 run`` executable: init, spin one node, shut down cleanly on signals."""
     argv = sys.argv if argv is None else argv
-    rclpy.init(args=argv)
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     try:
         node = node_cls()
@@ -188,8 +225,7 @@ def run_node(node_cls, argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     try:
-        while not stop.is_set() and rclpy.ok():
-            ex.spin_once(timeout_sec=0.1)
+        spin_guarded(ex, stop, node.get_logger())
     finally:
         close = getattr(node, "close", None)
         if close:

@@ -11,6 +11,7 @@ so the MAVLink node stops streaming and PX4's own failsafe takes over.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +56,7 @@ class NmpcNode(SafemavNode):
         self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
         self.create_subscription(MultiDOFJointTrajectory, T.REFERENCE, self._on_ref, QOS_STREAM)
         self.t_next = None
+        self.t_last_tick = -1e18
         self.timer = self.create_timer(0.05, self._watchdog)
         self._path_every = max(1, int(round(self.p.rate_hz / self.p.path_rate_hz)))
         self.diag.set("backend", getattr(self.core, "backend", "?"))
@@ -67,10 +69,14 @@ class NmpcNode(SafemavNode):
         self.x = x
         self.t_x = self.now_s()
         t = stamp_to_s(m.header.stamp)
-        if self.t_next is None or t < self.t_next - 0.5 / self.p.rate_hz:
-            self.t_next = t                       # first sample, or the clock went backwards
-        if t >= self.t_next - 1e-6:
-            self.t_next = max(self.t_next + 1.0 / self.p.rate_hz, t + 0.5 / self.p.rate_hz)
+        period = 1.0 / self.p.rate_hz
+        if self.t_next is None or t < self.t_last_tick - 1e-6:
+            # first sample, or the clock went back (replay, reset): ticks sit on multiples of the period,
+            # where the simulator's control ticks end (and the IMU samples them)
+            self.t_next = math.ceil((t - 1e-4) / period) * period
+        if t >= self.t_next - 1e-4:               # 0.1 ms: stamps are quantised to µs by MAVLink
+            self.t_next = (math.floor((t + 1e-4) / period) + 1) * period
+            self.t_last_tick = t
             self._tick(m.header.stamp, t)
 
     def _on_ref(self, m: MultiDOFJointTrajectory) -> None:

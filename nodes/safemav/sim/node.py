@@ -70,6 +70,7 @@ class SimNode(SafemavNode):
         self._odom.child_frame_id = T.BODY_FRAME
         self._n = 0
         self._last_mode = None
+        self._timeouts_seen = 0
         self.emu = Px4Emulator(self.plant, ep, udp=(p.mavlink_host, p.mavlink_port),
                                bind=("127.0.0.1", p.bind_port), on_tick=self._on_tick)
         if p.fault.motor > 0:
@@ -102,6 +103,11 @@ class SimNode(SafemavNode):
             mc.reversed = [bool(w < 0) for w in tr.omega]
             mc.failed = [bool(e < 0.5) for e in tr.efficiency]
             self.motors_pub.publish(mc)
+        if self._n % 100 == 0 or self.emu.stats.get("lockstep_timeouts", 0) != self._timeouts_seen:
+            self._timeouts_seen = self.emu.stats.get("lockstep_timeouts", 0)
+            self.diag.set("lockstep_timeouts", self.emu.stats.get("lockstep_timeouts", 0))
+            self.diag.set("stale_setpoints", self.emu.stats.get("stale_setpoints", 0))
+            self.diag.set("setpoints", self.emu.stats.get("setpoints", 0))
         if info.mode != self._last_mode:
             self._last_mode = info.mode
             self.diag.set("fcu_mode", info.mode)
