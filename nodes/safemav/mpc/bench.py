@@ -9,7 +9,10 @@ then re-solves each recorded tick (interleaved, same process) with
 * daqp.solve (cold) on the monolithic QP and on the three axis QPs.
 
 Reported: the full ``LinearMpc.solve()`` time in the loop (wall; Python wrapper included)
-as median_ms / p99_ms, the QP-only times, the daqp times and the ratios daqp / ours.
+as median_ms / p99_ms (and its thread CPU time, less sensitive to the shared 2-core machine),
+the QP-only times, the daqp times and the ratios daqp / ours.  In the re-solve loop each
+solver runs right after the others (cold caches), so QP-only medians can exceed the in-loop
+tick; compare solvers with each other there, and the controller tick with median_ms.
 Variants: 'lmpc' (AABM model, default params), 'lmpc_second_order', 'lmpc_horizon_slack'.
 """
 from __future__ import annotations
