@@ -116,3 +116,40 @@ def test_helpers():
     np.testing.assert_allclose(euler_zyx(q), [quat.to_euler(x) for x in q], atol=1e-12)
     v, ok = hold_previous(np.array([1.0, 2.0]), np.array([10.0, 20.0]), np.array([0.5, 1.0, 1.5, 3.0]))
     assert ok.tolist() == [False, True, True, True] and v[1:].tolist() == [10.0, 10.0, 20.0]
+
+
+def test_foreign_clock_stamps_are_left_out():
+    from safemav.record.report import clean_stamps, robust_limits
+    t_log = np.arange(10) * 0.1
+    t = t_log + 5.0  # stamps on sim time 5 s ahead of the receive clock: a consistent offset is fine
+    t[3] = 1.797e9   # one wall-clock stamp
+    tc, bad = clean_stamps(t, t_log)
+    assert bad.tolist() == [i == 3 for i in range(10)]
+    assert tc[3] == pytest.approx(5.3) and tc[4] == t[4]
+    lo, hi = robust_limits(np.r_[np.zeros(999), 1e17], q=0.5)
+    assert hi < 1.0  # one diverged sample does not set the axis
+
+
+def test_report_drops_foreign_stamps_and_sorts(tmp_path):
+    w = BagWriter(tmp_path / "x.mcap")
+    w.add_topic("/odometry", "nav_msgs/msg/Odometry", S.ros2msg_schema("nav_msgs/msg/Odometry"))
+    w.add_topic("/reference", "trajectory_msgs/msg/MultiDOFJointTrajectory",
+                S.ros2msg_schema("trajectory_msgs/msg/MultiDOFJointTrajectory"))
+    r = MultiDOFJointTrajectory()
+    _stamp(r, 1.0)
+    pt = MultiDOFJointTrajectoryPoint()
+    tr = Transform()
+    tr.rotation.w = 1.0
+    pt.transforms = [tr]
+    r.points = [pt]
+    w.write("/reference", serialize_message(r), 10**9)
+    for k, (ts, x) in enumerate([(2.0, 0.1), (1.8e9, 1e17), (1.5, 0.1), (3.0, 0.1)]):
+        o = Odometry()
+        _stamp(o, ts)
+        o.pose.pose.position.x = x
+        o.pose.pose.orientation.w = 1.0
+        w.write("/odometry", serialize_message(o), 2 * 10**9 + k * 10**8)
+    (f,) = w.close()
+    m = report(f, tmp_path / "r")
+    assert m["stamp_outliers"] == {"/odometry": 1}
+    assert m["tracking"]["samples"] == 3 and m["tracking"]["max_norm_m"] == pytest.approx(0.1)

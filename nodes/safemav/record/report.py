@@ -52,6 +52,30 @@ def hold_previous(t_ref: np.ndarray, values: np.ndarray, t: np.ndarray) -> tuple
     return values[np.clip(idx, 0, None)], ok
 
 
+def clean_stamps(t: np.ndarray, t_log: np.ndarray, tol_s: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+    """Header-stamp outliers: a stamp further than ``tol_s`` from the topic's typical
+    stamp-minus-receive-time offset (e.g. a wall-clock stamp among simulated-time ones).
+    Returns (stamps with outliers replaced by receive time + offset, outlier mask)."""
+    t = np.asarray(t, dtype=float)
+    t_log = np.asarray(t_log, dtype=float)
+    if not t.size:
+        return t, np.zeros(0, dtype=bool)
+    off = float(np.median(t - t_log))
+    bad = np.abs(t - t_log - off) > tol_s
+    return np.where(bad, t_log + off, t), bad
+
+
+def robust_limits(*arrays, q: float = 0.5, pad: float = 0.15):
+    """y-limits from the q..100-q percentiles (finite values) of the arrays, padded; None if empty."""
+    x = np.concatenate([np.asarray(a, dtype=float).ravel() for a in arrays if a is not None and np.size(a)])
+    x = x[np.isfinite(x)]
+    if not x.size:
+        return None
+    lo, hi = np.percentile(x, [q, 100 - q])
+    span = max(hi - lo, 1e-3)
+    return lo - pad * span, hi + pad * span
+
+
 def state_source(series: dict) -> str | None:
     for topic in ("/odometry", "/ground_truth/odometry"):
         if topic in series and "position" in series[topic] and len(series[topic]["t"]):
@@ -160,7 +184,7 @@ def fig_position(series, out: Path, t0: float):
             step = max(1, len(path["t"]) // 40)
             for k in range(0, len(path["t"]), step):
                 p, pt = path["paths"][k], path["path_t"][k]
-                if len(p) < 2:
+                if len(p) < 2 or np.any(np.abs(pt - path["t"][k]) > 60.0):
                     continue
                 tt = pt if np.all(np.diff(pt) > 0) else path["t"][k] + 0.1 * np.arange(len(p))
                 ax.plot(tt - t0, p[:, i], color="tab:green", lw=0.6, alpha=0.5,
@@ -169,6 +193,9 @@ def fig_position(series, out: Path, t0: float):
             ax.step(ref["t"] - t0, ref["position"][:, i], where="post", color="k", ls="--", lw=1.0,
                     label="reference")
         ax.plot(s["t"] - t0, s["position"][:, i], color="tab:blue", lw=1.2, label=src)
+        lim = robust_limits(s["position"][:, i], ref["position"][:, i] if ref is not None and "position" in ref else None)
+        if lim is not None:
+            ax.set_ylim(*lim)  # a few diverged samples must not flatten the plot
         ax.set_ylabel(f"{lab} [m]")
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
@@ -295,6 +322,17 @@ def report(path: str | Path, out: str | Path | None = None) -> dict:
     out = Path(out) if out is not None else path.with_name(path.stem + "_report")
     out.mkdir(parents=True, exist_ok=True)
     series = load_series(path, list(TOPICS))
+    outliers = {}
+    for topic, d in list(series.items()):
+        _, bad = clean_stamps(d["t"], d["t_log"])
+        if bad.any():  # samples stamped on another clock are left out of figures and metrics
+            outliers[topic] = int(bad.sum())
+            n = len(bad)
+            series[topic] = d = {k: (v[~bad] if len(v) == n else v) for k, v in d.items()}
+        order = np.argsort(d["t"], kind="stable")  # plots and hold-previous want stamp order
+        n = len(order)
+        if np.any(np.diff(d["t"]) < 0):
+            series[topic] = {k: (v[order] if len(v) == n else v) for k, v in d.items()}
     t0 = _t0(series)
     written, skipped = [], {}
     for name, fn in FIGURES:
@@ -304,6 +342,7 @@ def report(path: str | Path, out: str | Path | None = None) -> dict:
         else:
             written.append(str(f))
     m = metrics(series)
+    m["stamp_outliers"] = outliers
     m["figures"] = written
     m["skipped_figures"] = skipped
     m["source"] = str(path)
@@ -327,6 +366,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {f}")
     for name, why in m["skipped_figures"].items():
         print(f"skipped {name}: {why}")
+    for topic, n in m["stamp_outliers"].items():
+        print(f"warning: {topic}: {n} samples left out: header stamp far from the others (another clock?)")
     tr = m.get("tracking")
     if tr:
         print(f"tracking ({tr['state_topic']}): RMSE {tr['rmse_norm_m']:.3f} m, max {tr['max_norm_m']:.3f} m, "
