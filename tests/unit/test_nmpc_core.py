@@ -411,3 +411,45 @@ def test_tracks_a_sampled_circle_with_feedforward(params):
         tt = t + 0.01
         errs.append(np.linalg.norm(x[0:3] - [R * math.cos(w * tt), R * math.sin(w * tt), 1.0]))
     assert max(errs[150:]) < 0.03
+
+
+def test_split_prepare_feedback_equals_solve_and_flies_the_step(params):
+    """RTI preparation (stages 1..N) before the measurement + feedback (stage 0 + QP) after it gives
+    the same commands as solve() when the lead limit is inactive, and flies the 4.8.1 step."""
+    a, b = Nmpc(params), Nmpc(params)
+    ref = NmpcReference.hover([0.5, -0.3, 1.2], 0.4, params)
+    x, plant = hover_state([0, 0, 1]), CL.Plant()
+    for k in range(40):
+        sa = a.solve(x, ref)
+        if k == 0:
+            sb = b.solve(x, ref)                      # first tick: nothing to prepare from
+        else:
+            sb = b.feedback(x)
+        assert not sa.fallback and not sb.fallback
+        assert np.allclose(sa.u0, sb.u0, atol=1e-9) and np.allclose(sa.X, sb.X, atol=1e-9)
+        assert b.prepare(ref) is None
+        for _ in range(10):
+            x = plant.step(x, sa.u0)
+    # bad state in the feedback phase: fallback, then the next tick works again
+    s = b.feedback(np.full(13, np.nan))
+    assert s.fallback and "finite" in s.status
+    assert b.prepare(ref) is None and not b.feedback(x).fallback
+    # closed loop with the split scheme (180 deg: the lead limit uses the predicted attitude)
+    n = Nmpc(params)
+    sc = CL.Scenario(duration_s=3.0)
+    xs, plant = hover_state(sc.r_start), CL.Plant()
+    ra, rb = NmpcReference.hover(sc.r_start, 0.0, params), NmpcReference.hover(sc.r_goal, math.pi, params)
+    qg, pe, ae = quat.from_yaw(math.pi), [], []
+    n.solve(xs, ra)
+    for k in range(1, 300):
+        ref = rb if k * 0.01 >= sc.t_step_s else ra
+        assert n.prepare(ref) is None
+        s = n.feedback(xs)
+        assert not s.fallback
+        for _ in range(10):
+            xs = plant.step(xs, s.u0)
+        pe.append(np.linalg.norm(xs[0:3] - sc.r_goal))
+        ae.append(quat.angle_between(xs[3:7], qg))
+    t = np.arange(1, 300) * 0.01 + 0.01
+    ts, ok = CL.settle_time(t, np.array(pe), np.array(ae), sc.t_step_s)
+    assert ok and ts < 2.5

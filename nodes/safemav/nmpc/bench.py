@@ -69,6 +69,40 @@ def run_rti(overrides: dict, steps: int = 320) -> dict:
     return out
 
 
+def run_split(overrides: dict, steps: int = 320) -> dict:
+    """Same scenario with the split RTI: prepare() after each command, feedback() on the state.
+    Reports the feedback latency (state in -> command out) and the preparation time."""
+    from safemav.common import quat
+    from safemav.nmpc import closedloop as CL
+    from safemav.nmpc.core import Nmpc, NmpcReference, hover_state
+
+    p = _params(overrides)
+    n = Nmpc(p)
+    sc = CL.Scenario(duration_s=steps * 0.01)
+    ra = NmpcReference.hover(sc.r_start, sc.yaw_start, p)
+    rb = NmpcReference.hover(sc.r_goal, sc.yaw_goal, p)
+    x, plant = hover_state(sc.r_start, sc.yaw_start), CL.Plant()
+    fb, prep, pe, ae, tt = [], [], [], [], []
+    n.solve(x, ra)
+    for k in range(1, steps):
+        ref = rb if k * 0.01 >= sc.t_step_s else ra
+        t0 = time.perf_counter()
+        n.prepare(ref)
+        prep.append((time.perf_counter() - t0) * 1e3)
+        s = n.feedback(x)
+        fb.append(s.solve_time_ms)
+        for _ in range(10):
+            x = plant.step(x, s.u0)
+        tt.append(k * 0.01 + 0.01)
+        pe.append(float(np.linalg.norm(x[0:3] - np.asarray(sc.r_goal))))
+        ae.append(quat.angle_between(x[3:7], quat.from_yaw(sc.yaw_goal)))
+    ts, ok = CL.settle_time(np.array(tt), np.array(pe), np.array(ae), sc.t_step_s)
+    f, pr = _stats(fb), _stats(prep)
+    return {"feedback_median_ms": f["median_ms"], "feedback_p99_ms": f["p99_ms"],
+            "prepare_median_ms": pr["median_ms"], "prepare_p99_ms": pr["p99_ms"], "n": f["n"],
+            "settle_time_s": ts, "settled": bool(ok), "backend": n.backend}
+
+
 def run_ipopt(steps: int = 40) -> dict:
     from safemav.nmpc import closedloop as CL
     from safemav.nmpc.ipopt_baseline import IpoptNmpc
@@ -117,6 +151,8 @@ def bench(name: str = "nmpc", quick: bool = False) -> dict:
            "mean_ms": best["mean_ms"], "std_ms": best["std_ms"],
            "thesis_ms": {"mean": 5.2, "std": 0.6},
            "loadavg_1min_at_start": load0, "cpus": os.cpu_count()}
+    split = run_split(BEST, steps)
+    out["split_rti"] = split
     if not quick:
         out["variants"] = {k: _subprocess(k, v, steps) for k, v in VARIANTS.items()}
     return out

@@ -221,6 +221,8 @@ class Nmpc:
         self.U = np.zeros((N, NU))
         self._Xw = np.zeros_like(self.X)
         self._Uw = np.zeros_like(self.U)
+        self._prepared = False
+        self._prep_ref = None
         self.reset()
 
     # ------------------------------------------------------------------ run-time changes (no rebuild)
@@ -260,6 +262,7 @@ class Nmpc:
         self.initialized = False
         self.have_solution = False
         self.consecutive_fallbacks = 0
+        self._prepared = False
         self.X[:] = 0.0
         self.X[:, 6] = 1.0
         self.U[:] = self.u_hover
@@ -292,34 +295,38 @@ class Nmpc:
                             consecutive_fallbacks=self.consecutive_fallbacks, times=self.times.copy())
 
     # ------------------------------------------------------------------ main entry
-    def solve(self, x0, ref: NmpcReference) -> NmpcSolution:
-        t_start = time.perf_counter()
+    def _check_x0(self, x0):
+        """(normalised x0, None) or (None, reason)."""
         try:
             x0 = np.asarray(x0, dtype=float)
         except (TypeError, ValueError):
-            return self._fallback("bad_x0_type", t_start)
+            return None, "bad_x0_type"
         if x0.shape != (NX,):
-            return self._fallback(f"bad_x0_shape_{x0.shape}", t_start)
+            return None, f"bad_x0_shape_{x0.shape}"
         if not np.all(np.isfinite(x0)):
-            return self._fallback("x0_not_finite", t_start)
+            return None, "x0_not_finite"
         nq = float(np.linalg.norm(x0[3:7]))
         if not (0.5 < nq < 1.5):
-            return self._fallback("x0_quaternion_not_unit", t_start)
-        if not isinstance(ref, NmpcReference):
-            return self._fallback("bad_ref_type", t_start)
-        why = ref.check(self.N)
-        if why is not None:
-            return self._fallback("bad_ref: " + why, t_start)
+            return None, "x0_quaternion_not_unit"
         x0 = x0.copy()
         x0[3:7] /= nq
+        return x0, None
 
+    def _check_ref(self, ref):
+        if not isinstance(ref, NmpcReference):
+            return "bad_ref_type"
+        why = ref.check(self.N)
+        return None if why is None else "bad_ref: " + why
+
+    def _fill_reference(self, ref: NmpcReference, q_now: np.ndarray) -> None:
         P = self.P
         P[:, I_R] = ref.r
-        P[:, I_Q] = limit_lead(x0[3:7], ref.q, self.p.max_q_lead_rad)
+        P[:, I_Q] = limit_lead(q_now, ref.q, self.p.max_q_lead_rad)
         P[:, I_V] = ref.v
         P[:, I_W] = ref.w
         P[:-1, I_U] = ref.u_ff
 
+    def _warm_start(self, x0: np.ndarray | None, ref: NmpcReference) -> None:
         Xw, Uw = self._Xw, self._Uw
         if self.consecutive_fallbacks >= 3:
             # the warm start may be what keeps failing: cold-start from the measured state
@@ -333,6 +340,19 @@ class Nmpc:
                 self.shift()
             Xw[:] = self.X
             Uw[:] = self.U
+
+    def solve(self, x0, ref: NmpcReference) -> NmpcSolution:
+        """One control tick: x0 (13,) measured state, ref over the horizon -> NmpcSolution."""
+        t_start = time.perf_counter()
+        self._prepared = False
+        x0, why = self._check_x0(x0)
+        if why is None:
+            why = self._check_ref(ref)
+        if why is not None:
+            return self._fallback(why, t_start)
+        self._fill_reference(ref, x0[3:7])
+        self._warm_start(x0, ref)
+        Xw, Uw, P = self._Xw, self._Uw, self.P
         info = self.rti.step(x0, Xw, Uw, P, self.lbu, self.ubu)
         sqp = self.p.solver
         n_sqp, qp_iters = 1, info["qp_iterations"]
@@ -343,6 +363,43 @@ class Nmpc:
             n_sqp += 1
             qp_iters += info["qp_iterations"]
         info["qp_iterations"] = qp_iters
+        return self._finish(info, t_start)
+
+    # ------------------------------------------------------------------ split RTI (lower latency)
+    def prepare(self, ref: NmpcReference) -> str | None:
+        """Preparation phase, to run after publishing a command and before the next state arrives:
+        shift the warm start and linearise stages 1..N (the lead limit uses the predicted attitude).
+        Returns None when prepared, else why not (then ``feedback`` does a full ``solve``)."""
+        self._prepared = False
+        self._prep_ref = ref
+        why = self._check_ref(ref)
+        if why is not None:
+            return why
+        if not self.initialized or self.consecutive_fallbacks >= 3:
+            return "not_initialised"
+        q_pred = self.X[1, 3:7] if self.have_solution else self.X[0, 3:7]
+        self._fill_reference(ref, q_pred / np.linalg.norm(q_pred))
+        self._warm_start(None, ref)
+        if not self.rti.prepare(self._Xw, self._Uw, self.P, self.lbu, self.ubu):
+            return "prepare_failed"
+        self._prepared = True
+        return None
+
+    def feedback(self, x0) -> NmpcSolution:
+        """Feedback phase: the measured x0 → command (stage 0 linearisation + QP only)."""
+        t_start = time.perf_counter()
+        if not self._prepared:
+            ref = getattr(self, "_prep_ref", None)
+            return self.solve(x0, ref)
+        self._prepared = False
+        x0, why = self._check_x0(x0)
+        if why is not None:
+            return self._fallback_after_shift(why, t_start)
+        info = self.rti.feedback(x0, self._Xw, self._Uw, self.P, self.lbu, self.ubu)
+        return self._finish(info, t_start)
+
+    def _finish(self, info: dict, t_start: float) -> NmpcSolution:
+        Xw, Uw = self._Xw, self._Uw
         elapsed = (time.perf_counter() - t_start) * 1e3
         if not info["ok"]:
             return self._fallback_after_shift(f"solver_{info['status']}", t_start)

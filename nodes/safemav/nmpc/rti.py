@@ -155,6 +155,10 @@ class MultipleShootingRTI:
         lib.rti_step.restype = ctypes.c_int
         lib.rti_step.argtypes = [ctypes.c_void_p] + [_DP] * 7
         lib.rti_free.argtypes = [ctypes.c_void_p]
+        lib.rti_prepare.restype = ctypes.c_int
+        lib.rti_prepare.argtypes = [ctypes.c_void_p] + [_DP] * 5
+        lib.rti_feedback.restype = ctypes.c_int
+        lib.rti_feedback.argtypes = [ctypes.c_void_p] + [_DP] * 7
         lib.rti_eval_stage.argtypes = [ctypes.c_void_p] + [_DP] * 13
         self._lib = lib
         self._h = lib.rti_create(self.N, int(qp.n_cond), MODES[qp.mode], int(qp.iter_max),
@@ -173,24 +177,19 @@ class MultipleShootingRTI:
             self._h = None
 
     # ------------------------------------------------------------------ per tick
-    def step(self, x0: np.ndarray, X: np.ndarray, U: np.ndarray, P: np.ndarray,
-             lbu: np.ndarray, ubu: np.ndarray) -> dict:
-        """One RTI iteration in place on X (N+1, nx) and U (N, nu) (C-contiguous float64).
-
-        Returns a dict: ok, status (str), qp_iterations, cost (at the linearisation point),
-        t_lin_ms, t_qp_ms, res (4 HPIPM residual norms), max_step.
-        """
+    def _bind(self, X, U, P, lbu, ubu):
         for a, shp in ((X, (self.N + 1, self.nx)), (U, (self.N, self.nu)), (P, (self.N + 1, self.np)),
                        (lbu, (self.N, self.nu)), (ubu, (self.N, self.nu))):
             if a.shape != shp or a.dtype != np.float64 or not a.flags.c_contiguous:
                 raise ValueError(f"RTI arrays must be C-contiguous float64 of shape {shp}")
-        self._x0[:] = x0
         key = (id(X), id(U), id(P), id(lbu), id(ubu))
         if key != self._bound_key:     # cache the ctypes pointers of the caller's persistent buffers
             self._bound = (X, U, P, lbu, ubu)
             self._bound_ptrs = [_ptr(a) for a in self._bound]
             self._bound_key = key
-        rc = self._lib.rti_step(self._h, self._x0_ptr, *self._bound_ptrs, self._info_ptr)
+        return self._bound_ptrs
+
+    def _result(self, rc: int) -> dict:
         i = self._info
         if rc < 0:
             return {"ok": False, "status": f"casadi_eval_error_{rc}", "qp_iterations": 0,
@@ -198,6 +197,30 @@ class MultipleShootingRTI:
         return {"ok": rc == 0, "status": HPIPM_STATUS.get(int(i[0]), f"hpipm_{int(i[0])}"),
                 "qp_iterations": int(i[1]), "cost": float(i[2]), "t_lin_ms": float(i[3]),
                 "t_qp_ms": float(i[4]), "res": i[5:9].tolist(), "max_step": float(i[9])}
+
+    def step(self, x0: np.ndarray, X: np.ndarray, U: np.ndarray, P: np.ndarray,
+             lbu: np.ndarray, ubu: np.ndarray) -> dict:
+        """One RTI iteration in place on X (N+1, nx) and U (N, nu) (C-contiguous float64).
+
+        Returns a dict: ok, status (str), qp_iterations, cost (at the linearisation point),
+        t_lin_ms, t_qp_ms, res (4 HPIPM residual norms), max_step.
+        """
+        ptrs = self._bind(X, U, P, lbu, ubu)
+        self._x0[:] = x0
+        return self._result(self._lib.rti_step(self._h, self._x0_ptr, *ptrs, self._info_ptr))
+
+    def prepare(self, X: np.ndarray, U: np.ndarray, P: np.ndarray, lbu: np.ndarray,
+                ubu: np.ndarray) -> bool:
+        """Preparation phase: linearise stages 1..N around (X, U) before x0 is known."""
+        ptrs = self._bind(X, U, P, lbu, ubu)
+        return self._lib.rti_prepare(self._h, *ptrs) == 0
+
+    def feedback(self, x0: np.ndarray, X: np.ndarray, U: np.ndarray, P: np.ndarray,
+                 lbu: np.ndarray, ubu: np.ndarray) -> dict:
+        """Feedback phase after ``prepare`` on the same arrays: stage 0 with x0, QP, step."""
+        ptrs = self._bind(X, U, P, lbu, ubu)
+        self._x0[:] = x0
+        return self._result(self._lib.rti_feedback(self._h, self._x0_ptr, *ptrs, self._info_ptr))
 
     def eval_stage(self, x, u, p, xn) -> dict:
         """Stage linearisation (A, B, b, Q, S, R, q, r, cost) from the compiled code (tests)."""

@@ -42,6 +42,7 @@ typedef struct {
   struct d_part_cond_qp_arg arg_pc;
   struct d_part_cond_qp_ws ws_pc;
   int *block_size;
+  int prepared; double cost_prep, t_prep;
   void *mem[12];
 } rti_t;
 
@@ -139,41 +140,58 @@ void rti_free(void *vh) {
   free(h);
 }
 
-/* One RTI step.  X (N+1)xNX, U NxNU, P (N+1)xNP, lbu/ubu NxNU, all row-major (C order).
-   X[0] is overwritten by x0.  On success X and U hold the updated trajectories.
-   info: [status, iterations, cost_at_linearisation, t_lin_ms, t_qp_ms, max_res_stat, max_res_eq,
-          max_res_ineq, max_res_comp, max_abs_step]  */
-int rti_step(void *vh, const double *x0, double *X, double *U, const double *P,
-             const double *lbu, const double *ubu, double *info) {
-  rti_t *h = vh; int N = h->N, k, i;
-  double t0 = now_ms(), cost = 0.0;
-  memcpy(X, x0, NX * sizeof(double));
-  for (k = 0; k < N; k++) {
-    h->arg[0] = X + k * NX; h->arg[1] = U + k * NU; h->arg[2] = P + k * NP; h->arg[3] = X + (k + 1) * NX;
-    h->res[0] = h->A; h->res[1] = h->B; h->res[2] = h->b; h->res[3] = h->Q; h->res[4] = h->S;
-    h->res[5] = h->R; h->res[6] = h->q; h->res[7] = h->r; h->res[8] = h->c;
-    if (@NAME@_stage(h->arg, h->res, h->iw, h->w, 0)) return -10;
-    cost += h->c[0];
-    if (k > 0) {
-      d_ocp_qp_set_A(k, h->A, &h->qp);
-      d_ocp_qp_set_Q(k, h->Q, &h->qp);
-      d_ocp_qp_set_S(k, h->S, &h->qp);
-      d_ocp_qp_set_q(k, h->q, &h->qp);
-    }
-    d_ocp_qp_set_B(k, h->B, &h->qp);
-    d_ocp_qp_set_b(k, h->b, &h->qp);
-    d_ocp_qp_set_R(k, h->R, &h->qp);
-    d_ocp_qp_set_r(k, h->r, &h->qp);
-    for (i = 0; i < NU; i++) { h->lb[i] = lbu[k * NU + i] - U[k * NU + i]; h->ub[i] = ubu[k * NU + i] - U[k * NU + i]; }
-    d_ocp_qp_set_lbu(k, h->lb, &h->qp);
-    d_ocp_qp_set_ubu(k, h->ub, &h->qp);
+static int lin_stage(rti_t *h, int k, double *X, double *U, const double *P,
+                     const double *lbu, const double *ubu, double *cost) {
+  int i;
+  h->arg[0] = X + k * NX; h->arg[1] = U + k * NU; h->arg[2] = P + k * NP; h->arg[3] = X + (k + 1) * NX;
+  h->res[0] = h->A; h->res[1] = h->B; h->res[2] = h->b; h->res[3] = h->Q; h->res[4] = h->S;
+  h->res[5] = h->R; h->res[6] = h->q; h->res[7] = h->r; h->res[8] = h->c;
+  if (@NAME@_stage(h->arg, h->res, h->iw, h->w, 0)) return -10;
+  *cost += h->c[0];
+  if (k > 0) {
+    d_ocp_qp_set_A(k, h->A, &h->qp);
+    d_ocp_qp_set_Q(k, h->Q, &h->qp);
+    d_ocp_qp_set_S(k, h->S, &h->qp);
+    d_ocp_qp_set_q(k, h->q, &h->qp);
   }
+  d_ocp_qp_set_B(k, h->B, &h->qp);
+  d_ocp_qp_set_b(k, h->b, &h->qp);
+  d_ocp_qp_set_R(k, h->R, &h->qp);
+  d_ocp_qp_set_r(k, h->r, &h->qp);
+  for (i = 0; i < NU; i++) { h->lb[i] = lbu[k * NU + i] - U[k * NU + i]; h->ub[i] = ubu[k * NU + i] - U[k * NU + i]; }
+  d_ocp_qp_set_lbu(k, h->lb, &h->qp);
+  d_ocp_qp_set_ubu(k, h->ub, &h->qp);
+  return 0;
+}
+
+/* Preparation phase (before the measurement): linearise stages 1..N-1 and the terminal cost
+   around the current guess X, U.  Returns 0 or a negative error. */
+int rti_prepare(void *vh, double *X, double *U, const double *P, const double *lbu, const double *ubu) {
+  rti_t *h = vh; int N = h->N, k;
+  double t0 = now_ms(), cost = 0.0;
+  for (k = 1; k < N; k++) { int e = lin_stage(h, k, X, U, P, lbu, ubu, &cost); if (e) return e; }
   h->arg[0] = X + N * NX; h->arg[1] = P + N * NP;
   h->res[0] = h->Q; h->res[1] = h->q; h->res[2] = h->c;
   if (@NAME@_term(h->arg, h->res, h->iw, h->w, 0)) return -11;
   cost += h->c[0];
   d_ocp_qp_set_Q(N, h->Q, &h->qp);
   d_ocp_qp_set_q(N, h->q, &h->qp);
+  h->cost_prep = cost; h->t_prep = now_ms() - t0; h->prepared = 1;
+  return 0;
+}
+
+/* Feedback phase: x0 into X[0], linearise stage 0, solve the QP, apply the step.
+   X (N+1)xNX, U NxNU, P (N+1)xNP, lbu/ubu NxNU, all row-major (C order); must be the arrays
+   given to rti_prepare.  info: [status, iterations, cost_at_linearisation, t_lin_ms, t_qp_ms,
+   max_res_stat, max_res_eq, max_res_ineq, max_res_comp, max_abs_step]  */
+int rti_feedback(void *vh, const double *x0, double *X, double *U, const double *P,
+                 const double *lbu, const double *ubu, double *info) {
+  rti_t *h = vh; int N = h->N, k, i;
+  if (!h->prepared) return -13;
+  h->prepared = 0;
+  double t0 = now_ms(), cost = h->cost_prep;
+  memcpy(X, x0, NX * sizeof(double));
+  { int e = lin_stage(h, 0, X, U, P, lbu, ubu, &cost); if (e) return e; }
   double t1 = now_ms();
   int status, iter;
   if (h->cond) {
@@ -222,9 +240,17 @@ int rti_step(void *vh, const double *x0, double *X, double *U, const double *P,
   }
   double t2 = now_ms();
   info[0] = ok ? status : (status == 0 || status == 1 ? 3 : status);
-  info[1] = iter; info[2] = cost; info[3] = t1 - t0; info[4] = t2 - t1;
+  info[1] = iter; info[2] = cost; info[3] = (t1 - t0) + h->t_prep; info[4] = t2 - t1;
   info[5] = rs; info[6] = re; info[7] = ri; info[8] = rc; info[9] = maxstep;
   return ok ? 0 : 1;
+}
+
+/* One full RTI step = preparation + feedback. */
+int rti_step(void *vh, const double *x0, double *X, double *U, const double *P,
+             const double *lbu, const double *ubu, double *info) {
+  int e = rti_prepare(vh, X, U, P, lbu, ubu);
+  if (e) return e;
+  return rti_feedback(vh, x0, X, U, P, lbu, ubu, info);
 }
 
 /* Linearisation only (for tests): stage k data into out buffers (column-major as HPIPM). */
