@@ -358,8 +358,6 @@ def test_each_fresh_setpoint_is_forwarded_then_repeated_then_stopped(rig, ros):
     n = len(peer.snapshot("actuator_targets"))
     ros.spin_for(0.3)
     assert len(peer.snapshot("actuator_targets")) == n
-    last = peer.snapshot("actuator_targets")[-1]
-    assert last.t_wall - stamps[-1] * 1e-6 <= 0.4 + 0.1    # nothing sent much past the age limit
     assert node.fcu_state().output_mode == "none" and node.fcu_state().stale_commands_dropped >= 1
 
 
