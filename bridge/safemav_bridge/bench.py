@@ -166,6 +166,7 @@ def bench(name: str = "bridge", quick: bool = False, ground: str = "process") ->
             import json
             with open(out_path) as f:
                 arrivals = [tuple(r) for r in json.load(f)]
+        throttled = len(seen_bridge) - bridge.topics["/odometry"].forwarded
     finally:
         if proc is not None and proc.poll() is None:
             proc.kill()
@@ -182,13 +183,15 @@ def bench(name: str = "bridge", quick: bool = False, ground: str = "process") ->
         ctx.try_shutdown()
         tmp.cleanup()
     lat, dec, seen, ros_leg, zen_leg = [], [], set(), [], []
-    stamp_to_bridge = {}
+    stamp_to_bridge, n_at_bridge = {}, 0
     for raw, tb in seen_bridge.items():
         try:
             mm = deserialize_message(raw, Odometry)
         except Exception:
             continue
         stamp_to_bridge[mm.pose.pose.position.x] = tb
+        if int(mm.pose.pose.position.y) >= warmup:
+            n_at_bridge += 1
     for row in arrivals:
         t_rx, t_send, i, t_dec = row[:4]
         dec.append(t_dec)
@@ -211,6 +214,8 @@ def bench(name: str = "bridge", quick: bool = False, ground: str = "process") ->
         "p50_ms": float(np.median(ms)),
         "max_ms": float(ms.max()),
         "lost": int(n_msgs - ms.size),
+        "lost_before_bridge": int(n_msgs - n_at_bridge),      # dropped by DDS (best-effort, depth 5)
+        "throttled_at_bridge": int(throttled),   # rate limit 1000 Hz: bunched arrivals after a stall
         "rate_hz": rate_hz,
         "decode_median_us": float(np.median(dec) * 1e6),
         "ros_to_bridge_median_ms": float(np.median(ros_leg) * 1e3) if ros_leg else None,
