@@ -83,3 +83,21 @@ def test_world_frame_velocity_with_yaw_is_rotated(flight):
     p = idf.identify(sig).params()
     assert p["coeffs.c_x"] == pytest.approx(TRUE["c_x"], rel=0.08, abs=0.01)
     assert p["coeffs.c_y"] == pytest.approx(TRUE["c_y"], rel=0.08, abs=0.01)
+
+
+def test_hover_thrust_line_fig_3_4(flight, tmp_path):
+    """Battery sags 16.6 -> 14.2 V during the flight; the hover command follows a + b V."""
+    n = len(flight["t"])
+    rng = np.random.default_rng(3)
+    V = np.linspace(16.6, 14.2, n) + rng.normal(0, 0.02, n)
+    a_true, b_true = 1.2, -0.043
+    thrust = a_true + b_true * V + 0.03 * flight["az_cmd"] + rng.normal(0, 0.003, n)
+    sig = dict(flight, voltage=V, thrust_cmd=thrust)
+    ident = idf.identify(sig)
+    h = ident.fits["hover"]
+    assert h.coeffs["hover_b"] == pytest.approx(b_true, rel=0.15)
+    assert h.coeffs["hover_a"] + h.coeffs["hover_b"] * 15.0 == pytest.approx(a_true + b_true * 15.0, abs=0.005)
+    out = tmp_path / "m.yaml"
+    out.write_text(idf.to_yaml(ident))
+    p = build(MpcParams, read_file(out, "mpc"))
+    assert p.thrust.hover_b == pytest.approx(h.coeffs["hover_b"], rel=1e-5)

@@ -10,7 +10,9 @@ the first ``train_frac`` fits, the rest validates (NRMSE fit % and VAF % on held
 Signals (arrays of equal length n, uniformly sampled):
   t [s]; theta_cmd, phi_cmd, theta, phi [rad] (ZYX pitch/roll);
   v_N (n, 3) velocity in frame N  -- or v_W (n, 3) plus yaw (n,) [rad];
-  az_cmd [m/s^2] commanded vertical acceleration T^r of eq 3.5 (optional, for c_z).
+  az_cmd [m/s^2] commanded vertical acceleration T^r of eq 3.5 (optional, for c_z);
+  voltage [V] and thrust_cmd [0..1] normalised PX4 thrust (optional): the hover-thrust line
+  c_hover(V) = a + b V of Fig 3.4 is fitted on the near-hover samples (|v_z| and |a_z| small).
 
 CLI: ``python -m safemav.mpc.identify flight.npz [-o mpc_model.yaml] [--node mpc]``
 (.npz with those keys, or a .csv with a header naming the columns: t, theta_cmd, phi_cmd,
@@ -214,12 +216,15 @@ class Identification:
         for ax in "xyz":
             if ax in f:
                 out[f"coeffs.c_{ax}"] = f[ax].coeffs["c"]
+        if "hover" in f:
+            out["thrust.hover_a"] = f["hover"].coeffs["hover_a"]
+            out["thrust.hover_b"] = f["hover"].coeffs["hover_b"]
         return out
 
     def report(self) -> str:
         lines = [f"{'signal':8s} {'coefficients':52s} fit_train% fit_val% VAF_val%"]
         for k, ft in self.fits.items():
-            cs = ", ".join(f"{a}={b:.4g}" for a, b in {**ft.coeffs, **ft.extra}.items())
+            cs = ", ".join(f"{a}={b:.4g}" for a, b in {**ft.coeffs, **ft.extra}.items())[:52]
             lines.append(f"{k:8s} {cs:52s} {ft.fit_train:9.1f} {ft.fit_val:8.1f} {ft.vaf_val:8.1f}")
         return "\n".join(lines)
 
@@ -250,7 +255,28 @@ def identify(sig: dict, train_frac: float = 0.7) -> Identification:
     if "az_cmd" in sig:
         fits["z"] = fit_drag(np.asarray(sig["az_cmd"], float), vN[:, 2], dt, train_frac,
                              with_bias=True, name="z")
+    if "voltage" in sig and "thrust_cmd" in sig:
+        fits["hover"] = fit_hover(np.asarray(sig["voltage"], float),
+                                  np.asarray(sig["thrust_cmd"], float), vN[:, 2], dt, train_frac)
     return Identification(dt, fits)
+
+
+def fit_hover(voltage, thrust_cmd, vz, dt, train_frac=0.7, vz_max=0.1, az_max=0.3) -> Fit:
+    """Fig 3.4: normalised hover command vs battery voltage, a line fitted on hover samples."""
+    az = np.gradient(vz, dt)
+    hov = (np.abs(vz) < vz_max) & (np.abs(az) < az_max)
+    n = len(voltage)
+    ntr = int(n * train_frac)
+    tr = hov & (np.arange(n) < ntr)
+    va = hov & (np.arange(n) >= ntr)
+    if tr.sum() < 10 or va.sum() < 10:
+        raise ValueError("too few hover samples (|v_z| < 0.1 m/s, |a_z| < 0.3 m/s^2) for Fig 3.4")
+    A = np.stack([np.ones(tr.sum()), voltage[tr]], axis=1)
+    (a, b), *_ = np.linalg.lstsq(A, thrust_cmd[tr], rcond=None)
+    pred = lambda m: a + b * voltage[m]
+    return Fit("hover", {"hover_a": float(a), "hover_b": float(b)},
+               nrmse_fit(thrust_cmd[tr], pred(tr)), nrmse_fit(thrust_cmd[va], pred(va)),
+               vaf(thrust_cmd[va], pred(va)), {"n_hover": int(hov.sum())})
 
 
 def to_yaml(ident: Identification, node: str = "mpc") -> str:
@@ -259,9 +285,14 @@ def to_yaml(ident: Identification, node: str = "mpc") -> str:
     for k, ft in ident.fits.items():
         lines.append(f"#   {k}: fit {ft.fit_val:.1f} %, VAF {ft.vaf_val:.1f} %"
                      + (f", vertical bias {ft.extra['bias']:+.3f} m/s^2" if "bias" in ft.extra else ""))
-    lines += [f"{node}:", "  ros__parameters:", "    coeffs:"]
+    lines += [f"{node}:", "  ros__parameters:"]
+    groups: dict = {}
     for k, v in ident.params().items():
-        lines.append(f"      {k.split('.', 1)[1]}: {v:.6g}")
+        sec, key = k.split(".", 1)
+        groups.setdefault(sec, []).append((key, v))
+    for sec, items in groups.items():
+        lines.append(f"    {sec}:")
+        lines += [f"      {key}: {v:.6g}" for key, v in items]
     return "\n".join(lines) + "\n"
 
 
