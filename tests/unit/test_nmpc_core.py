@@ -381,7 +381,7 @@ def test_recovers_from_random_tumbling_starts(params):
         x[3:7] = quat.from_euler(rng.uniform(-2.5, 2.5), rng.uniform(-0.8, 0.8), rng.uniform(-3, 3))
         x[7:10] = rng.normal(size=3) * 2
         x[10:13] = rng.normal(size=3) * 2
-        sc = CL.Scenario(r_start=(0, 0, 5), r_goal=(0, 0, 5), yaw_goal=0.0, t_step_s=0.0, duration_s=3.5)
+        sc = CL.Scenario(r_start=(0, 0, 5), r_goal=(0, 0, 5), yaw_goal=0.0, t_step_s=0.0, duration_s=2.6)
         tr = CL.run(n, sc, CL.Plant(), x0=x)
         assert tr.settled and tr.x[:, 2].min() > 0.0
         assert np.all(tr.u >= n.u_min - 1e-9) and np.all(tr.u <= n.u_max + 1e-9)
