@@ -250,3 +250,44 @@ def test_cli_arguments_become_ros_parameters():
     params = [args[i + 1] for i, a in enumerate(args) if a == "-p"]
     assert params == ["path:=out/x.mcap", "topics:=/imu,/odometry", "compression:=lz4",
                       "split_duration_s:=60.0", "use_sim_time:=true"]
+
+
+def test_replayed_clock_drives_a_sim_time_node(ros, tmp_path):
+    """A use_sim_time node (a second recorder) follows the replay's /clock: its receive times are
+    the original receive times (to within one /clock period)."""
+    from std_msgs.msg import String
+
+    from safemav.record import schema as S
+    from safemav.record.bag import BagWriter
+    w = BagWriter(tmp_path / "orig.mcap")
+    w.add_topic("/a", "std_msgs/msg/String", S.ros2msg_schema("std_msgs/msg/String"))
+    t0 = 40 * 10**9
+    times = [t0 + k * 37_000_000 for k in range(20)]
+    for k, t in enumerate(times):
+        w.write("/a", serialize_message(String(data=str(k))), t)
+    (orig,) = w.close()
+    rec = ros.add(RecorderNode(overrides={"path": str(tmp_path / "again.mcap"), "topics": "/a",
+                                          "use_sim_time": True, "discovery_period_s": 0.1}, context=ros.context))
+    import threading
+    n = [0]
+    ready = threading.Event()
+
+    def step(topic, log_ns, data):  # runs in the replay thread once the main thread stopped spinning
+        ready.wait(10)
+        n[0] += 1
+        assert ros.spin_until(lambda: rec.counts().get("/a", 0) >= n[0], 5)
+    # the recorder subscribes once the replay's publisher exists: the main thread spins meanwhile
+    # (discovery must work before any /clock: it runs on the steady clock)
+    res = {}
+    th = threading.Thread(target=lambda: res.update(r=replay(orig, ros.context, lockstep=True, clock_period_s=0.01,
+                                                             wait_for=["/a"], on_message=step)))
+    th.start()
+    assert ros.spin_until(lambda: "/a" in rec.subs, 10)
+    ready.set()
+    th.join(30)
+    (again,) = rec.close()
+    from mcap.reader import make_reader
+    with open(again, "rb") as f:
+        got = [m.log_time for _, c, m in make_reader(f).iter_messages(topics=["/a"])]
+    assert res["r"].published == {"/a": 20} and len(got) == 20
+    assert max(abs(a - b) for a, b in zip(got, times)) <= 10_000_000

@@ -78,10 +78,11 @@ class RecorderNode(SafemavNode):
         self.diag.status(OK, "recording")
         self.get_logger().info(f"recording into {self.bag.path}")
         self.discover()
-        self.discovery_timer = self.create_timer(p.discovery_period_s, self.discover)
-        # chunk ageing runs on the steady clock: a paused or slow simulation must not hold data back
-        self.flush_timer = self.create_timer(min(0.1, p.chunk_max_age_s / 2), self._tick,
-                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # discovery and chunk ageing run on the steady clock: under use_sim_time a simulation that
+        # has not started (no /clock yet) or is paused must neither hide topics nor hold data back
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.discovery_timer = self.create_timer(p.discovery_period_s, self.discover, clock=steady)
+        self.flush_timer = self.create_timer(min(0.1, p.chunk_max_age_s / 2), self._tick, clock=steady)
 
     # ------------------------------------------------------------------ topics
     def selected(self, topic: str) -> bool:
