@@ -3,6 +3,12 @@
 x = [r_WB (3), q_WB xyzw (4), v_WB (3), w_B (3)], u = [M_B (3) N m, T N].  World ENU, body FLU.
 Scheme: multiple shooting, Gauss-Newton, one HPIPM QP per call (real-time iteration) with a
 shifted warm start; the QP lives in the 12-D tangent space (q = q̄ ⊗ Exp(δθ), thesis 4.5.2).
+
+Per tick either ``solve(x0, ref)`` (does everything, shifts the warm start itself), or the split
+RTI: ``feedback(x0)`` as soon as the state arrives, then ``prepare(ref)`` for the next tick.
+``shift()`` is only for skipping a tick without solving.  Gains, input box and model mass/inertia
+can be changed at run time (``set_weights``, ``set_input_bounds``, ``set_model``) without
+recompiling: all of them are per-stage parameters of the generated code.
 """
 from __future__ import annotations
 
