@@ -353,6 +353,8 @@ def scan(data: bytes):
             elif op == Opcode.FOOTER:
                 complete = True
                 good_end = pos + end
+                if data[good_end:good_end + len(MAGIC)] == MAGIC:
+                    good_end += len(MAGIC)
                 break
         except Exception as e:  # corrupt record: keep what came before it
             bad += op == Opcode.CHUNK
