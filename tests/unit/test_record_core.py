@@ -208,3 +208,22 @@ def test_replay_timing_window_rate_loop_and_clock():
     assert clk.clock_ticks(360_000_000) == [360_000_000]
     assert ReplayTiming(ReplayOptions(clock=False), 0, 1).clock_ticks(0) == []
     assert ReplayTiming(ReplayOptions(lockstep=True), 0, 10**9).wall_offset_s(10**9) == 0.0
+
+
+def test_recover_and_info_cli(tmp_path, capsys):
+    import json
+
+    from safemav.record.cli import main
+    w = _writer(tmp_path / "c.mcap", chunk_size_bytes=4096)
+    _write(w, 200)
+    (path,) = w.close()
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    assert main(["info", str(cut)]) == 2  # no summary: says to recover
+    assert "recover" in capsys.readouterr().err
+    assert main(["recover", str(cut), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert 0 < res["messages"] < 400 and not res["complete"] and res["bytes_lost"] > 0
+    assert main(["info", str(tmp_path / "cut.recovered.mcap"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["messages"] == res["messages"]
