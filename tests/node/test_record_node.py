@@ -291,3 +291,14 @@ def test_replayed_clock_drives_a_sim_time_node(ros, tmp_path):
         got = [m.log_time for _, c, m in make_reader(f).iter_messages(topics=["/a"])]
     assert res["r"].published == {"/a": 20} and len(got) == 20
     assert max(abs(a - b) for a, b in zip(got, times)) <= 10_000_000
+
+
+def test_bad_exclude_pattern_stops_the_node_with_one_line(ros, tmp_path):
+    import pytest
+
+    from safemav.common.params import ParamError
+    with pytest.raises(ParamError) as e:
+        RecorderNode(overrides={"path": str(tmp_path / "x.mcap"), "exclude": "~[oops"}, context=ros.context)
+    assert "exclude" in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(ParamError):
+        RecorderNode(overrides={"path": str(tmp_path / "x.mcap"), "compression": "bz2"}, context=ros.context)

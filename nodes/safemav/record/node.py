@@ -20,6 +20,7 @@ from pathlib import Path
 from rclpy.clock import Clock, ClockType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from safemav.common import params as P
 from safemav.common.rosnode import ERROR, OK, WARN, SafemavNode, run_node
 
 from . import schema as S
@@ -67,7 +68,13 @@ class RecorderNode(SafemavNode):
         self.want = set(split_list(p.topics))
         ex = split_list(p.exclude)
         self.exclude = {t for t in ex if not t.startswith("~")}
-        self.exclude_re = [re.compile(t[1:]) for t in ex if t.startswith("~")]
+        try:
+            self.exclude_re = [re.compile(t[1:]) for t in ex if t.startswith("~")]
+        except re.error as e:
+            err = P.ParamError(f"parameters of node {self.get_name()}", "exclude", p.exclude,
+                               f"~pattern must be a valid regular expression ({e})")
+            self.get_logger().fatal(str(err))
+            raise err from None
         self.output = p.path or default_output()
         self.bag = BagWriter(self.output, WriterConfig.from_params(p))
         self._lock = threading.Lock()  # the writer is not thread-safe (multi-threaded executors)
