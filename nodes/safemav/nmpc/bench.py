@@ -30,6 +30,11 @@ VARIANTS: dict[str, dict] = {
 }
 
 
+def _num(v):
+    """JSON has no NaN: None for 'did not settle'."""
+    return None if v is None or not np.isfinite(v) else float(v)
+
+
 def _stats(ms) -> dict:
     a = np.asarray(ms, dtype=float)
     return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
@@ -61,7 +66,7 @@ def run_rti(overrides: dict, steps: int = 320) -> dict:
     out = _stats(tr.solve_ms)
     cpu = _stats(tr.solve_cpu_ms)
     out.update({"cpu_median_ms": cpu["median_ms"], "cpu_p99_ms": cpu["p99_ms"]})
-    out.update({"over_10ms": int((tr.solve_ms > 10.0).sum()), "settle_time_s": tr.settle_time_s, "settled": bool(tr.settled),
+    out.update({"over_10ms": int((tr.solve_ms > 10.0).sum()), "settle_time_s": _num(tr.settle_time_s), "settled": bool(tr.settled),
                 "fallbacks": int(tr.fallback.sum()), "qp_iter_median": float(np.median(tr.qp_iter)),
                 "qp_iter_max": int(tr.qp_iter.max()), "backend": n.backend, "N": p.horizon_steps,
                 "n_cond": p.solver.n_cond, "time_grid": p.time_grid, "build_s": round(build_s, 3),
@@ -100,7 +105,7 @@ def run_split(overrides: dict, steps: int = 320) -> dict:
     f, pr = _stats(fb), _stats(prep)
     return {"feedback_median_ms": f["median_ms"], "feedback_p99_ms": f["p99_ms"],
             "prepare_median_ms": pr["median_ms"], "prepare_p99_ms": pr["p99_ms"], "n": f["n"],
-            "settle_time_s": ts, "settled": bool(ok), "backend": n.backend}
+            "settle_time_s": _num(ts), "settled": bool(ok), "backend": n.backend}
 
 
 def run_ipopt(steps: int = 40) -> dict:
@@ -134,7 +139,7 @@ def _subprocess(name: str, overrides: dict, steps: int) -> dict:
 def bench(name: str = "nmpc", quick: bool = False) -> dict:
     if name != "nmpc":
         raise ValueError(f"unknown benchmark {name!r} (this module provides 'nmpc')")
-    steps = 120 if quick else 320
+    steps = 260 if quick else 320
     load0 = os.getloadavg()[0]
     ipopt = run_ipopt(10 if quick else 40)
     best = run_rti(BEST, steps)
