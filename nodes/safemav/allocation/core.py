@@ -57,7 +57,7 @@ class AllocationParams:
                              doc="how many times t_hyst is halved before it is dropped")
     hyst_eps: float = param(1e-3, lo=0, assumed=True,
                             doc="accepted extra weighted error |Af-u|_W^2 of a hysteresis-held pattern")
-    switch_margin: float = param(2.5e-4, lo=0, assumed=True,
+    switch_margin: float = param(1e-3, lo=0, assumed=True,
                                  doc="cost a reversal must save once t_hyst has passed (hysteresis band)")
     drop_yaw_weight: float = param(1e-4, lo=0, assumed=True, doc="yaw weight once yaw is dropped")
     saturation_tol: float = param(1e-6, gt=0, assumed=True,
