@@ -302,3 +302,29 @@ def test_bad_exclude_pattern_stops_the_node_with_one_line(ros, tmp_path):
     assert "exclude" in str(e.value) and "\n" not in str(e.value)
     with pytest.raises(ParamError):
         RecorderNode(overrides={"path": str(tmp_path / "x.mcap"), "compression": "bz2"}, context=ros.context)
+
+
+def test_replay_through_a_given_node_replaces_the_recorded_clock(ros, tmp_path):
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import String
+
+    from safemav.record import schema as S
+    from safemav.record.bag import BagWriter
+    w = BagWriter(tmp_path / "c.mcap")
+    w.add_topic("/clock", "rosgraph_msgs/msg/Clock", S.ros2msg_schema("rosgraph_msgs/msg/Clock"))
+    w.add_topic("/a", "std_msgs/msg/String", S.ros2msg_schema("std_msgs/msg/String"))
+    for k in range(5):
+        c = Clock()
+        c.clock.sec = 999  # a recorded clock that disagrees with the log times
+        w.write("/clock", serialize_message(c), (10 + k) * 10**9)
+        w.write("/a", serialize_message(String(data=str(k))), (10 + k) * 10**9 + 1)
+    (path,) = w.close()
+    host = ros.node("host")
+    clocks = []
+    host.create_subscription(Clock, "/clock", lambda m: clocks.append(m.clock.sec), 100)
+    n_pubs = len(list(host.publishers))
+    res = replay(path, node=host, lockstep=True, on_message=lambda *a: ros.spin_for(0.01), wait_for=["/a"])
+    assert res.published == {"/a": 5} and "/clock" in res.skipped_topics
+    ros.spin_until(lambda: clocks and clocks[-1] == 14, 5)
+    assert 999 not in clocks and clocks[-1] == 14
+    assert len(list(host.publishers)) == n_pubs  # the replay's publishers are gone again

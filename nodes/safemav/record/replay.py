@@ -93,6 +93,7 @@ def replay(path: str | Path, context=None, *, node=None, topics=None, exclude=No
         node = Node("replay", context=context)
     res = ReplayResult()
     t_wall0 = time.monotonic()
+    created = []
     try:
         with open(path, "rb") as f:
             reader = make_reader(f)
@@ -108,6 +109,9 @@ def replay(path: str | Path, context=None, *, node=None, topics=None, exclude=No
             for ch in summary.channels.values():
                 if (want and ch.topic not in want) or ch.topic in never:
                     continue
+                if ch.topic == "/clock" and opts.clock:
+                    res.skipped_topics[ch.topic] = "recorded clock replaced by the replay's /clock (use clock=False to replay it)"
+                    continue
                 sch = summary.schemas.get(ch.schema_id)
                 if ch.message_encoding != "cdr" or sch is None:
                     res.skipped_topics[ch.topic] = f"encoding {ch.message_encoding!r} not replayable"
@@ -118,8 +122,11 @@ def replay(path: str | Path, context=None, *, node=None, topics=None, exclude=No
                     res.skipped_topics[ch.topic] = f"type {sch.name} unavailable: {e}"
                     continue
                 pubs[ch.id] = (ch.topic, node.create_publisher(cls, ch.topic, _qos(ch.metadata, opts.lockstep)))
+                created.append(pubs[ch.id][1])
                 res.published.setdefault(ch.topic, 0)
             clock_pub = node.create_publisher(Clock, "/clock", 10) if opts.clock else None
+            if clock_pub is not None:
+                created.append(clock_pub)
             if wait_for:
                 by_topic = {t: p for t, p in pubs.values()}
                 end = time.monotonic() + wait_timeout_s
@@ -164,6 +171,9 @@ def replay(path: str | Path, context=None, *, node=None, topics=None, exclude=No
         res.wall_s = time.monotonic() - t_wall0
         if own_node:
             node.destroy_node()
+        else:  # leave the caller's node as it was
+            for p in created:
+                node.destroy_publisher(p)
     return res
 
 
