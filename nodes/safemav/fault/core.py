@@ -37,6 +37,12 @@ from safemav.common.vehicle import N_MOTORS, Vehicle
 from . import ekf as K
 
 
+# Table 4.1 values where our defaults differ (FaultParams(**THESIS_TABLE_4_1) reproduces them).
+# In the test simulation they detect 7 of 12 switched-off motors within 0.2 s, miss 3 within
+# 0.5 s and declare wrong motors in 2 runs; our defaults detect all 12 (one after 0.5 s).
+THESIS_TABLE_4_1 = {"sigma_w": 3.16, "sigma_w_yaw": 3.16, "sigma_f": 0.94, "sigma_h": 0.31, "tau_h": 0.3}
+
+
 @dataclass(frozen=True)
 class FaultParams:
     vehicle: Vehicle = section(Vehicle)
