@@ -37,9 +37,11 @@ from safemav.common.vehicle import N_MOTORS, Vehicle
 from . import ekf as K
 
 
-# Table 4.1 values where our defaults differ (FaultParams(**THESIS_TABLE_4_1) reproduces them).
-# In the test simulation they detect 7 of 12 switched-off motors within 0.2 s, miss 3 within
-# 0.5 s and declare wrong motors in 2 runs; our defaults detect all 12 (one after 0.5 s).
+# Table 4.1 values where our defaults differ (FaultParams(**THESIS_TABLE_4_1) puts them back).
+# Measured in the test simulation (12 runs, seeds 20-25, hover + aggressive): a plain Table 4.1
+# filter (these values, and no d_B, gating, reversal hold or confirmation) detects 7 of 12
+# switched-off motors within 0.2 s, misses 3 within 0.5 s and declares wrong motors in 2 runs;
+# our defaults detect 11 within 0.2 s and the 12th after 0.5 s, with no wrong declaration.
 THESIS_TABLE_4_1 = {"sigma_w": 3.16, "sigma_w_yaw": 3.16, "sigma_f": 0.94, "sigma_h": 0.31, "tau_h": 0.3}
 
 
