@@ -1,11 +1,21 @@
 """Motor-health EKF (thesis 4.7, eq 4.10-4.12, Table 4.1).
 
 The effective thrust of motor i is L(h_i) f_i with L(h) = 1.05 / (1 + exp(-h)); an EKF at
-400 Hz estimates x = [w_B, f, h] from the commanded thrusts f_ref (from the allocation), the
-bias-corrected gyro and the body-z specific force (T ~ m a_z).  Motor i is declared failed
-when L(h_i + 3 sigma_i) < 0.5 (sigma_i from P) for ``confirm_steps`` consecutive steps; from
-then on the reduced model f_i^r = f_i = 0 (states pinned, covariance rows zeroed -- the model
-reduction of Simon 2010) keeps estimating the other motors.
+400 Hz estimates x = [w_B (3), f (6), h (6), d_B (3)] (18 states: the thesis's 15 plus a slow
+external torque) from the commanded thrusts f_ref (allocation output), the bias-corrected gyro
+and the body-z specific force (T ~ m a_z).  Motor i is declared failed when
+L(h_i + 3 sigma_i) < 0.5 (sigma_i from P) for ``confirm_steps`` consecutive steps; from then on
+the reduced model f_i^r = f_i = 0 (states pinned, covariance rows/columns zeroed -- the model
+reduction of Simon 2010) keeps estimating the other motors.  At most ``max_failures`` are
+declared (the strategies of 4.6 handle one).
+
+Noise densities are continuous: Q_w = sigma_w^2 dt; eq 4.11b is read as
+df/dt = (f_r - f)/tau_f + w_f with density sigma_f (with w_f inside the bracket as printed,
+Table 4.1 would give a stationary thrust std of 6.6 N and h would be unobservable).
+Defaults that differ from Table 4.1 (sigma_w 1.0 vs 3.16, sigma_f 4.0 vs 0.94, sigma_h 1.0 vs
+0.31, tau_h 5 vs 0.3 s) were chosen with ``safemav.fault.testsim``: with the Table 4.1 values
+the prior on h is so stiff (L is flat near h_bar and pulled back within 0.3 s) that a missing
+motor is spread over its neighbours instead of being identified; THESIS_TABLE_4_1 restores them.
 
 Robustness additions (the thesis lists false-alarm robustness as future work):
   * direction-aware model: each motor's moment coefficient follows the sign of its thrust
@@ -14,14 +24,16 @@ Robustness additions (the thesis lists false-alarm robustness as future work):
     ``sigma_f_reversal``: a reversal transient is explained by the thrust state, not by h;
   * the yaw axis, whose model is the least reliable (k_M, J_z, rotor reaction torques), gets
     its own, larger angular-acceleration noise ``sigma_w_yaw``;
-  * Huber-type innovation gating: a scalar innovation beyond ``gate_sigma`` standard
-    deviations has bounded influence (IMU spikes, vibration bursts) but is not discarded, so
-    a persistent failure signature still gets through;
+  * Huber-type innovation gating: a measurement whose normalised innovation exceeds
+    ``gate_sigma`` has its R inflated (bounded influence: IMU spikes, vibration bursts) but is
+    not discarded, so a persistent failure signature still gets through;
   * the failure must hold for ``confirm_steps`` consecutive steps, counted only while the motor
     is commanded at least ``detect_min_thrust_n`` (near zero thrust L is ill-conditioned);
-  * slow external-torque states d_B (3, Gauss-Markov, tau_d = 30 s) absorb CoM offsets and
-    slowly varying model errors, so they do not bias the health states;
-  * h is clamped to [h_min, h_max] so the logistic never becomes flat (stuck estimates).
+  * slow external-torque states d_B (Gauss-Markov, tau_d = 30 s) absorb CoM offsets and slowly
+    varying model errors, so they do not bias the health states;
+  * h is clamped to [h_min, h_max] (h_max just above h_bar) so that an update cannot push an
+    estimate into the flat top of the logistic where it would stay stuck;
+  * the thrust states start at the first reference (no start-up transient in h).
 """
 from __future__ import annotations
 
