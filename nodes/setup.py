@@ -13,9 +13,6 @@ NODES = {
     "allocation_node": "safemav.allocation.node:main",
     "fault_node": "safemav.fault.node:main",
     "mission_node": "safemav.mission.node:main",
-    "mpc_node": "safemav.mpc.node:main",
-    "tracking_node": "safemav.tracking.node:main",
-    "arm_node": "safemav.arm.node:main",
     "recorder_node": "safemav.record.node:main",
 }
 

@@ -131,7 +131,18 @@ if ! stamp_ok packages "$h"; then
   stamp_set packages "$h"
 fi
 
-# ---------------------------------------------------------------- 7. check
+# ---------------------------------------------------------------- 7. ground-link keys
+# The Zenoh bridge is secure by default (mutual TLS + user/password + ACL): make this machine's
+# certificates and credentials once (never committed; `safemav gcs keys --force` renews them).
+step="bridge keys"
+KEYS="${SAFEMAV_BRIDGE_KEYS:-$ROOT/.cache/safemav/bridge}"
+if [ -f "$ROOT/bridge/setup.py" ] && [ ! -f "$KEYS/secrets.json" ]; then
+  log="$LOGDIR/keys.log"
+  say "creating ground-link certificates and credentials in $KEYS"
+  "$VENV/bin/safemav" gcs keys --dir "$KEYS" >"$log" 2>&1 || fail "could not create the bridge keys"
+fi
+
+# ---------------------------------------------------------------- 8. check
 step="import check"
 log="$LOGDIR/check.log"
 "$VENV/bin/python" -c "import rclpy, safemav, safemav_interfaces.msg, safemav_tools" >"$log" 2>&1 \

@@ -33,6 +33,16 @@ from . import PARAMS, ROOT
 from .launch import LaunchError, Launcher, load_graph, resolve, resolve_file
 
 
+def free_port(kind: str = "udp") -> int:
+    """A port on 127.0.0.1 that is free now (the OS picks it)."""
+    import socket
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM if kind == "udp" else socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
 def list_scenarios():
     out = []
     for f in sorted((PARAMS / "scenarios").glob("*.yaml")):
@@ -77,6 +87,11 @@ def run_scenario(args) -> int:
             auto += [f"recorder.path={out / 'flight.mcap'}"]
         if real and "mavlink" in node_names:
             auto += [f"mavlink.url={args.mavlink}"]
+        if not real and "sim" in node_names and "mavlink" in node_names:
+            port = free_port("udp")                 # runs side by side must not share a link
+            auto += [f"sim.mavlink_port={port}", f"mavlink.url=udpin:127.0.0.1:{port}"]
+        if "bridge" in node_names:
+            auto += [f"bridge.zenoh.listen=tls/127.0.0.1:{free_port('tcp')}"]
         only = None
         if args.no_record:
             only = node_names - {"recorder"}
@@ -89,6 +104,7 @@ def run_scenario(args) -> int:
     if "ROS_DOMAIN_ID" not in env:
         env["ROS_DOMAIN_ID"] = str(random.randint(1, 100))  # a run does not hear other runs
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("SAFEMAV_BRIDGE_KEYS", str(ROOT / ".cache" / "safemav" / "bridge"))
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
 
     from .supervisor import Supervisor

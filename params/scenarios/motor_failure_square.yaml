@@ -1,0 +1,8 @@
+description: thesis Fig 4.18 — motor 3 switched off while flying the 2 m square
+graph: sim_nmpc
+params: [missions/square.yaml]
+set: ["sim.fault.motor=3", "sim.fault.at_s=12.0", "sim.fault.efficiency=0.0"]
+fault: {motor: 3, at_s: 12.0}
+duration_s: 34
+evaluate: fault
+evaluate_after_s: 6

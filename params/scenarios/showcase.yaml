@@ -1,0 +1,11 @@
+description: the main job — take-off, the 2 m square twice with the NMPC, motor 1 fails in flight, detection and recovery on five motors, the pattern continues, landing; every node running, the Zenoh bridge up, the recorder on
+graph: sim_showcase
+params: [missions/showcase.yaml]
+set: ["sim.fault.motor=1", "sim.fault.at_s=16.0", "sim.fault.efficiency=0.0"]
+fault: {motor: 1, at_s: 16.0}
+duration_s: 60
+end_state: Landed
+end_hold_s: 1.0
+evaluate: showcase
+evaluate_after_s: 6
+require: {recovered: true, landed: true}

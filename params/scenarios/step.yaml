@@ -1,0 +1,8 @@
+description: thesis 4.8.1 — hover at (1, 0, 3) yaw 0, then the reference jumps to (-1, 0, 1) yaw 180 deg
+graph: sim_nmpc
+params: [missions/step.yaml]
+duration_s: 16
+evaluate: step
+# the mission takes off to step_start; the jump happens step_hold_s after take-off completes. The
+# evaluation finds the jump in the reference itself (first change of the goal).
+step: {goal: [-1.0, 0.0, 1.0, 3.14159265]}
