@@ -81,7 +81,8 @@ def test_replayed_flight_reproduces_the_estimator_output(ros, tmp_path):
             assert ros.spin_until(lambda: calls["pose"] >= want, 5)
     n_live = est.n_imu
     assert ros.spin_until(lambda: rec.counts().get(T.ODOMETRY, 0) >= len(live) > 100 and
-                          rec.counts().get(T.IMU, 0) == len(flight.t_imu), 10)
+                          rec.counts().get(T.IMU, 0) == len(flight.t_imu) and
+                          rec.counts().get(T.MOCAP_POSE, 0) == len(flight.t_pose), 10)
     _drop(ros, est)
     _drop(ros, feeder)
     rec_files = rec.close()
