@@ -328,3 +328,26 @@ def test_replay_through_a_given_node_replaces_the_recorded_clock(ros, tmp_path):
     ros.spin_until(lambda: clocks and clocks[-1] == 14, 5)
     assert 999 not in clocks and clocks[-1] == 14
     assert len(list(host.publishers)) == n_pubs  # the replay's publishers are gone again
+
+
+def test_close_writes_what_is_still_queued(ros, tmp_path):
+    import time
+
+    from std_msgs.msg import String
+    pub_node = ros.node("q")
+    pub = pub_node.create_publisher(String, "/queued", QOS_STREAM)
+    rec = ros.add(RecorderNode(overrides={"path": str(tmp_path / "q.mcap"), "topics": "/queued",
+                                          "discovery_period_s": 0.1}, context=ros.context))
+    assert ros.spin_until(lambda: "/queued" in rec.subs and pub.get_subscription_count() > 0, 10)
+    ros.spin_for(0.3)
+    for k in range(15):  # nobody spins: the messages wait in the subscription's queue
+        pub.publish(String(data=str(k)))
+    time.sleep(1.0)
+    (path,) = rec.close()
+    assert rec.drained_at_close == 15
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    with open(path, "rb") as f:
+        got = [d.data for _, _, _, d in make_reader(f, decoder_factories=[DecoderFactory()])
+               .iter_decoded_messages(topics=["/queued"])]
+    assert got == [str(k) for k in range(15)]

@@ -79,6 +79,7 @@ class RecorderNode(SafemavNode):
         self.bag = BagWriter(self.output, WriterConfig.from_params(p))
         self._lock = threading.Lock()  # the writer is not thread-safe (multi-threaded executors)
         self.subs: dict[str, object] = {}
+        self._drains: dict = {}
         self.failed: dict[str, str] = {}  # topic -> why it is not recorded
         self.closed = False
         self.diag.set("output", self.output)
@@ -183,6 +184,21 @@ class RecorderNode(SafemavNode):
 
         self.subs[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
         holder.append(self.subs[topic])
+
+        def drain() -> int:
+            """Write everything still queued on this subscription (at close)."""
+            n = 0
+            sub = holder[0]
+            with sub.handle:
+                while True:
+                    got = sub.handle.take_message(cls, True)
+                    if got is None:
+                        return n
+                    data = got[0]
+                    pub_ns = (stamp(data) if stamped else None) or None
+                    bag.write(topic, data, clock.now().nanoseconds or pub_ns or 0, pub_ns, steady())
+                    n += 1
+        self._drains[topic] = drain
         self.get_logger().info(f"recording {topic} [{type_name}]")
 
     # ------------------------------------------------------------------ periodic
@@ -208,6 +224,14 @@ class RecorderNode(SafemavNode):
             if self.closed:
                 return list(self.bag.files)
             self.closed = True
+            drained = 0
+            for topic, drain in self._drains.items():  # what arrived but was not taken yet
+                try:
+                    drained += drain()
+                except Exception as e:
+                    self.diag.count("write_errors")
+                    self.get_logger().error(f"draining {topic} at close failed: {e!r}")
+            self.drained_at_close = drained
             files = self.bag.close()
         for sub in self.subs.values():
             try:
