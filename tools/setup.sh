@@ -131,7 +131,22 @@ if ! stamp_ok packages "$h"; then
   stamp_set packages "$h"
 fi
 
-# ---------------------------------------------------------------- 7. ground-link keys
+# ---------------------------------------------------------------- 7. fast QP backend for the NMPC
+# An AVX2 build of HPIPM/BLASFEO (~2x faster NMPC than CasADi's generic one) from a pinned PyPI wheel,
+# installed into a private directory because that wheel vendors its own casadi (safemav.nmpc.backend).
+step="NMPC fast QP backend"
+if [ -z "${SAFEMAV_NO_FAST_QP:-}" ] && grep -q -w avx2 /proc/cpuinfo 2>/dev/null && grep -q -w fma /proc/cpuinfo 2>/dev/null; then
+  h=$(grep -o 'FAST_PACKAGE = .*' "$ROOT/nodes/safemav/nmpc/backend.py" | sha256sum | cut -c1-16)
+  if ! stamp_ok hpipm "$h"; then
+    say "installing the AVX2 HPIPM/BLASFEO build for the NMPC (private directory)"
+    log="$LOGDIR/hpipm.log"
+    "$VENV/bin/python" -m safemav.nmpc.backend install >"$log" 2>&1 \
+      || fail "could not install the NMPC's fast QP backend (SAFEMAV_NO_FAST_QP=1 skips it: the NMPC then uses CasADi's slower build)"
+    stamp_set hpipm "$h"
+  fi
+fi
+
+# ---------------------------------------------------------------- 8. ground-link keys
 # The Zenoh bridge is secure by default (mutual TLS + user/password + ACL): make this machine's
 # certificates and credentials once (never committed; `safemav gcs keys --force` renews them).
 step="bridge keys"
@@ -142,7 +157,7 @@ if [ -f "$ROOT/bridge/setup.py" ] && [ ! -f "$KEYS/secrets.json" ]; then
   "$VENV/bin/safemav" gcs keys --dir "$KEYS" >"$log" 2>&1 || fail "could not create the bridge keys"
 fi
 
-# ---------------------------------------------------------------- 8. check
+# ---------------------------------------------------------------- 9. check
 step="import check"
 log="$LOGDIR/check.log"
 "$VENV/bin/python" -c "import rclpy, safemav, safemav_interfaces.msg, safemav_tools" >"$log" 2>&1 \
