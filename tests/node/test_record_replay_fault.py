@@ -1,0 +1,104 @@
+"""Acceptance: replaying recorded inputs into the fault monitor reproduces its recorded /motor_health."""
+from __future__ import annotations
+
+import numpy as np
+from nav_msgs.msg import Odometry
+from safemav_interfaces.msg import MotorCommands, MotorHealth
+from sensor_msgs.msg import Imu
+
+from safemav.common import topics as T
+from safemav.common.rosnode import QOS_STREAM, s_to_stamp
+from safemav.fault.node import FaultNode
+from safemav.record.node import RecorderNode
+from safemav.record.replay import replay
+from safemav.record.series import load_series
+
+
+class CountingFault(FaultNode):
+    """The fault node, counting the inputs it handled (to step a lockstep replay without sleeping)."""
+
+    def __init__(self, **kw):
+        self.handled = {T.IMU: 0, T.MOTOR_COMMANDS: 0, T.ODOMETRY: 0}
+        super().__init__(**kw)
+
+    def _on_imu(self, m):
+        self.handled[T.IMU] += 1
+        super()._on_imu(m)
+
+    def _on_cmd(self, m):
+        self.handled[T.MOTOR_COMMANDS] += 1
+        super()._on_cmd(m)
+
+    def _on_odom(self, m):
+        self.handled[T.ODOMETRY] += 1
+        super()._on_odom(m)
+
+
+def _inputs(n_imu=400, seed=1):
+    """Hover-like inputs: IMU at 400 Hz, estimator odometry at the IMU stamps, commands at 100 Hz."""
+    rng = np.random.default_rng(seed)
+    out = []
+    hover = 1.871 * 9.81 / 6
+    for k in range(n_imu):
+        t = 50.0 + k / 400.0
+        if k % 4 == 0:
+            c = MotorCommands()
+            c.header.stamp = s_to_stamp(t - 1e-4)
+            c.thrust_n = [float(hover + 0.05 * rng.standard_normal()) for _ in range(6)]
+            out.append((T.MOTOR_COMMANDS, c))
+        m = Imu()
+        m.header.stamp = s_to_stamp(t)
+        g = 0.01 * rng.standard_normal(3)
+        m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = map(float, g)
+        m.linear_acceleration.z = float(9.81 + 0.1 * rng.standard_normal())
+        out.append((T.IMU, m))
+        o = Odometry()
+        o.header.stamp = m.header.stamp
+        o.pose.pose.orientation.w = 1.0
+        o.twist.twist.angular.x, o.twist.twist.angular.y, o.twist.twist.angular.z = map(float, g - 0.002)
+        out.append((T.ODOMETRY, o))
+    return out
+
+
+def test_replayed_inputs_reproduce_the_fault_monitor_output(ros, tmp_path):
+    path = tmp_path / "fault.mcap"
+    inputs = [T.IMU, T.MOTOR_COMMANDS, T.ODOMETRY]
+    fault = ros.add(CountingFault(context=ros.context))
+    rec = ros.add(RecorderNode(overrides={"path": str(path), "topics": " ".join(inputs + [T.MOTOR_HEALTH]),
+                                          "discovery_period_s": 0.1}, context=ros.context))
+    feeder = ros.node("inputs")
+    pubs = {t: feeder.create_publisher(c, t, QOS_STREAM)
+            for t, c in ((T.IMU, Imu), (T.MOTOR_COMMANDS, MotorCommands), (T.ODOMETRY, Odometry))}
+    assert ros.spin_until(lambda: all(p.get_subscription_count() >= 2 for p in pubs.values())
+                          and set(inputs + [T.MOTOR_HEALTH]) <= set(rec.subs), 15)
+    ros.spin_for(0.3)
+    sent = {t: 0 for t in inputs}
+    for topic, msg in _inputs():
+        sent[topic] += 1
+        pubs[topic].publish(msg)
+        assert ros.spin_until(lambda: fault.handled[topic] >= sent[topic], 5)
+    assert ros.spin_until(lambda: all(rec.counts().get(t, 0) == sent[t] for t in inputs), 10)
+    ros.spin_for(0.3)
+    ros.executor.remove_node(fault)
+    ros.nodes.remove(fault)
+    fault.destroy_node()
+    rec.close()
+    live = load_series(path, [T.MOTOR_HEALTH])[T.MOTOR_HEALTH]
+    assert len(live["t"]) > 300  # the live run's outputs, as recorded
+
+    again = ros.add(CountingFault(context=ros.context))
+    out: list[MotorHealth] = []
+    ros.node("probe").create_subscription(MotorHealth, T.MOTOR_HEALTH, out.append, 1000)
+    steps = {t: 0 for t in inputs}
+
+    def step(topic, log_ns, data):
+        steps[topic] += 1
+        assert ros.spin_until(lambda: again.handled[topic] >= steps[topic], 5)
+    res = replay(path, ros.context, topics=inputs, lockstep=True, on_message=step, wait_for=inputs)
+    assert res.published == sent
+    assert ros.spin_until(lambda: len(out) >= len(live["t"]), 10)
+    assert len(out) == len(live["t"])
+    np.testing.assert_array_equal([list(m.health) for m in out], live["health"])
+    np.testing.assert_array_equal([list(m.health_upper) for m in out], live["health_upper"])
+    np.testing.assert_array_equal([list(m.thrust_est_n) for m in out], live["thrust_est_n"])
+    assert np.all(live["health"] > 0.5)  # a healthy hover: nothing declared failed
