@@ -41,3 +41,11 @@ def test_diagnostics_are_published(ros):
     assert ros.spin_until(lambda: any(s.name == "diag" and any(kv.key == "rejected_inputs" and kv.value == "3"
                                                                 for kv in s.values)
                                       for m in got for s in m.status), timeout=5)
+
+
+def test_stamps_round_trip_across_second_boundaries():
+    from safemav.common.rosnode import s_to_stamp, stamp_to_s
+    for t in (0.0, 2.9999999997, 3.0, 12.345678901, 1e5 + 0.9999999999):
+        st = s_to_stamp(t)
+        assert 0 <= st.nanosec < 1_000_000_000
+        assert abs(stamp_to_s(st) - t) < 1e-9

@@ -52,8 +52,8 @@ def stamp_to_s(stamp) -> float:
 
 
 def s_to_stamp(t: float) -> Time:
-    sec = math.floor(t)
-    return Time(sec=int(sec), nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+    ns = int(round(t * 1e9))            # round once, then split: 2.9999999997 s is 3 s, not 2 s
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def finite(*arrays) -> bool:
