@@ -53,7 +53,7 @@ from . import ekf as K
 # Measured in the test simulation (12 runs, seeds 20-25, hover + aggressive): a plain Table 4.1
 # filter (these values, and no d_B, gating, reversal hold or confirmation) detects 7 of 12
 # switched-off motors within 0.2 s, misses 3 within 0.5 s and declares wrong motors in 2 runs;
-# our defaults detect 11 within 0.2 s and the 12th after 0.5 s, with no wrong declaration.
+# our defaults detect 11 within 0.2 s and the 12th at 0.5 s, with no wrong declaration.
 THESIS_TABLE_4_1 = {"sigma_w": 3.16, "sigma_w_yaw": 3.16, "sigma_f": 0.94, "sigma_h": 0.31, "tau_h": 0.3}
 
 
@@ -104,7 +104,8 @@ class FaultParams:
     iterations: int = param(1, lo=1, hi=10, assumed=True,
                             doc="Gauss-Newton iterations of the measurement update (1 = plain EKF)")
     h_min: float = param(-6.0, assumed=True)
-    h_max: float = param(3.2, assumed=True, doc="just above h_bar: an update cannot push h into the flat top")
+    h_max: float = param(3.0, assumed=True,
+                         doc="just above h_bar (L <= 1): an update cannot push h into the flat top")
     # initialisation and input checks
     sigma_w0: float = param(0.5, gt=0, assumed=True, unit="rad/s")
     sigma_f0: float = param(1.0, gt=0, assumed=True, unit="N")
