@@ -205,3 +205,35 @@ def run(cfg: SimConfig, fault_params: FaultParams | None = None, ekf: HealthEkf 
                   f_true=np.array(logs["ftrue"]), detections=detections, max_ang_acc=max_acc,
                   n_reversals=n_rev, ekf_rejected=ekf.n_rejected,
                   t_fail=t_fail if np.isfinite(t_fail) else float("nan"))
+
+
+def sweep(seeds=(20, 30, 40, 50), fault_params: FaultParams | None = None, window_s: float = 0.5) -> dict:
+    """Detection statistics over hover/aggressive x 6 motors x seeds (seed + motor per run).
+
+    A run is 'fast' if the failed motor is the first one declared within 0.2 s of the onset,
+    'late' if within window_s, 'missed' otherwise; 'wrong' counts runs where another motor was
+    declared first.  Uses max_failures = 6 so that wrong declarations would show.
+    """
+    from dataclasses import replace
+    fp = replace(fault_params or FaultParams(), max_failures=6)
+    delays, out = [], {"fast": 0, "late": 0, "missed": 0, "wrong": 0, "runs": 0}
+    for s in seeds:
+        for prof in ("hover", "aggressive"):
+            for m in range(N_MOTORS):
+                lg = run(SimConfig(profile=prof, fail_motor=m, seed=s + m, fail_time_s=1.5,
+                                   duration_s=1.5 + window_s + 0.05), fp)
+                out["runs"] += 1
+                det = [(t - lg.t_fail, i) for t, i in lg.detections]
+                if det and det[0][1] != m:
+                    out["wrong"] += 1
+                elif det and det[0][0] < 0.2:
+                    out["fast"] += 1
+                    delays.append(det[0][0])
+                elif det and det[0][0] < window_s:
+                    out["late"] += 1
+                    delays.append(det[0][0])
+                else:
+                    out["missed"] += 1
+    out["median_delay_s"] = float(np.median(delays)) if delays else float("nan")
+    out["max_fast_delay_s"] = float(max([d for d in delays if d < 0.2], default=float("nan")))
+    return out
