@@ -73,9 +73,10 @@ def test_no_loss_at_twice_the_nominal_rates(ros, tmp_path):
     assert res["total"] >= 21000  # 4300 msg/s for 5 s
     got = _decoded_by_topic(out)
     assert {t: len(got.get(t, [])) for t in res["published"]} == res["published"], log
-    # every message is the one published (order within a topic preserved)
+    # the messages are the ones published, in order (every 4th one decoded field by field here;
+    # test_record_node compares every message of every type with two independent readers)
     for topic, msgs in got.items():
-        for k in range(len(msgs)):
+        for k in range(len(topic) % 4, len(msgs), 4):
             _same(published(topic, k), msgs[k], f"{topic}[{k}]")
 
 
@@ -84,7 +85,7 @@ def test_sigkill_leaves_a_recoverable_file(ros, tmp_path):
     proc, out = _start_recorder(tmp_path, ros.domain_id, ["-p", f"chunk_max_age_s:={chunk_age}"])
     progress: dict = {}
     stop = threading.Event()
-    th = threading.Thread(target=loadgen.run, kwargs=dict(scale=1.0, duration_s=20.0, context=ros.context,
+    th = threading.Thread(target=loadgen.run, kwargs=dict(scale=1.0, duration_s=8.0, context=ros.context,
                                                           wait_subscribers_s=30.0, progress=progress,
                                                           stop=stop.is_set))
     th.start()

@@ -323,7 +323,7 @@ def test_replay_through_a_given_node_replaces_the_recorded_clock(ros, tmp_path):
     clocks = []
     host.create_subscription(Clock, "/clock", lambda m: clocks.append(m.clock.sec), 100)
     n_pubs = len(list(host.publishers))
-    res = replay(path, node=host, lockstep=True, on_message=lambda *a: ros.spin_for(0.01), wait_for=["/a"])
+    res = replay(path, node=host, lockstep=True, on_message=lambda *a: ros.spin_for(0.01))
     assert res.published == {"/a": 5} and "/clock" in res.skipped_topics
     ros.spin_until(lambda: clocks and clocks[-1] == 14, 5)
     assert 999 not in clocks and clocks[-1] == 14

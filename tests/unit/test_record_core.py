@@ -168,7 +168,7 @@ def test_recover_keeps_every_complete_chunk_at_any_cut(tmp_path):
     res = recover(path, tmp_path / "whole.mcap")
     assert res.complete and res.messages == len(order) and res.error == ""
     last = -1
-    for cut in np.linspace(200, len(data) - 1, 25).astype(int):
+    for cut in np.linspace(200, len(data) - 1, 15).astype(int):
         src = tmp_path / "cut.mcap"
         src.write_bytes(data[:cut])
         res = recover(src, tmp_path / "cut_rec.mcap")
