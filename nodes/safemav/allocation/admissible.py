@@ -200,13 +200,17 @@ def hover_status(vehicle: Vehicle, zs: list[Zonotope], scale: np.ndarray, tol: f
     D = np.vstack([D, -D, np.eye(4), -np.eye(4)] + [z.N / scale[None, :] for z in containing]
                   + [-z.N / scale[None, :] for z in containing])
     D /= np.linalg.norm(D, axis=1)[:, None]          # unit in scaled coordinates
-    best = np.inf
-    worst_dir = None
-    for v in D:
-        vr = v * scale                                # the same direction in raw units
-        r = max(_ray(z, u, vr) for z in containing)
-        if r < best:
-            best, worst_dir = r, v
+    Draw = D * scale[None, :]                         # the same directions in raw units
+    reach = np.zeros(len(D))
+    for z in containing:                              # vectorised _ray over all directions
+        nv = Draw @ z.N.T                             # (n_dirs, k)
+        s_in = z.h - z.N @ (u - z.c)                  # room in +N direction
+        s_out = z.h + z.N @ (u - z.c)                 # room in -N direction
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(nv > 1e-12, s_in[None, :] / nv, np.where(nv < -1e-12, s_out[None, :] / -nv, np.inf))
+        reach = np.maximum(reach, np.maximum(t.min(axis=1), 0.0))
+    j = int(np.argmin(reach))
+    best, worst_dir = float(reach[j]), D[j]
     res["margin_scaled"] = float(best)
     res["tightest_direction_scaled"] = worst_dir.tolist()
     res["status"] = "interior" if best > 1e-6 else "boundary"
