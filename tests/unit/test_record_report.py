@@ -153,3 +153,17 @@ def test_report_drops_foreign_stamps_and_sorts(tmp_path):
     m = report(f, tmp_path / "r")
     assert m["stamp_outliers"] == {"/odometry": 1}
     assert m["tracking"]["samples"] == 3 and m["tracking"]["max_norm_m"] == pytest.approx(0.1)
+
+
+def test_load_series_reads_a_split_bag_directory(tmp_path):
+    from safemav.record.bag import WriterConfig
+    w = BagWriter(tmp_path / "bag", WriterConfig(split_bytes=20_000, chunk_size_bytes=4096))
+    w.add_topic("/odometry", "nav_msgs/msg/Odometry", S.ros2msg_schema("nav_msgs/msg/Odometry"))
+    for k in range(300):
+        w.write("/odometry", serialize_message(make_message("/odometry", k)), 10**9 + k * 10**7)
+    files = w.close()
+    assert len(files) >= 2
+    s = load_series(tmp_path / "bag", ["/odometry"])["/odometry"]
+    np.testing.assert_allclose(s["position"][:, 0], [make_message("/odometry", k).pose.pose.position.x
+                                                     for k in range(300)])
+    assert np.all(np.diff(s["t_log"]) > 0)

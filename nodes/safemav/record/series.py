@@ -140,37 +140,65 @@ def topic_types(path: str | Path) -> dict[str, str]:
             for c in s.channels.values()}
 
 
+def bag_files(path: str | Path) -> list[Path]:
+    """The MCAP files of a recording: the file itself, or a bag directory's files in split order
+    (``metadata.yaml`` order when present, else ``<name>_<i>.mcap`` by index)."""
+    p = Path(path)
+    if not p.is_dir():
+        return [p]
+    meta = p / "metadata.yaml"
+    if meta.is_file():
+        import yaml
+        try:
+            info = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information", {})
+            files = [p / f for f in info.get("relative_file_paths", [])]
+            if files and all(f.is_file() for f in files):
+                return files
+        except (yaml.YAMLError, AttributeError):
+            pass
+
+    def index(f: Path):
+        tail = f.stem.rsplit("_", 1)[-1]
+        return (0, int(tail), f.name) if tail.isdigit() else (1, 0, f.name)
+    return sorted(p.glob("*.mcap"), key=index)
+
+
 def load_series(path: str | Path, topics: list[str] | None = None) -> dict[str, dict[str, np.ndarray]]:
     """Decode ``topics`` (default: every topic) of a recording into per-field numpy arrays.
 
-    Topics absent from the recording are absent from the result.  Rows are in log-time order.
+    ``path`` is an MCAP file or a bag directory (its split files are read in order).  Topics
+    absent from the recording are absent from the result.  Rows are in log-time order per file.
     """
+    from mcap.exceptions import McapError
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
-    from mcap.exceptions import McapError
     rows: dict[str, dict[str, list]] = {}
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        try:
-            reader.get_summary()
-        except McapError as e:
-            raise ValueError(f"{path}: unreadable summary ({e}) — run `safemav mcap recover {path}` first") from None
-        for schema, channel, msg, dec in reader.iter_decoded_messages(topics=topics, log_time_order=True):
-            typ = _norm_type(schema.name) if schema is not None else ""
-            r = rows.setdefault(channel.topic, {"t": [], "t_log": []})
-            t_log = msg.log_time * 1e-9
-            t = t_log
-            if hasattr(dec, "header"):
-                ts = _stamp_s(dec)
-                if ts > 0:
-                    t = ts
-            r["t"].append(t)
-            r["t_log"].append(t_log)
-            ex = EXTRACTORS.get(typ)
-            if ex is None:
-                continue
-            for k, v in ex(dec).items():
-                r.setdefault(k, []).append(v)
+    files = bag_files(path)
+    if not files:
+        raise ValueError(f"{path}: no .mcap files")
+    for fpath in files:
+        with open(fpath, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            try:
+                reader.get_summary()
+            except McapError as e:
+                raise ValueError(f"{fpath}: unreadable summary ({e}) — run `safemav mcap recover {fpath}` first") from None
+            for schema, channel, msg, dec in reader.iter_decoded_messages(topics=topics, log_time_order=True):
+                typ = _norm_type(schema.name) if schema is not None else ""
+                r = rows.setdefault(channel.topic, {"t": [], "t_log": []})
+                t_log = msg.log_time * 1e-9
+                t = t_log
+                if hasattr(dec, "header"):
+                    ts = _stamp_s(dec)
+                    if ts > 0:
+                        t = ts
+                r["t"].append(t)
+                r["t_log"].append(t_log)
+                ex = EXTRACTORS.get(typ)
+                if ex is None:
+                    continue
+                for k, v in ex(dec).items():
+                    r.setdefault(k, []).append(v)
     out: dict[str, dict[str, np.ndarray]] = {}
     for topic, r in rows.items():
         d = {}
