@@ -169,15 +169,6 @@ def depth(u: np.ndarray, z: Zonotope, scale: np.ndarray) -> float:
     return float(np.min((z.h - np.abs(z.N @ (u - z.c))) / nn))
 
 
-def _ray(w: Zonotope, u: np.ndarray, v: np.ndarray) -> float:
-    """How far u can move along v and stay in w (u must be in w)."""
-    nv = w.N @ v
-    m = np.abs(nv) > 1e-12
-    if not m.any():
-        return np.inf
-    return float(max(np.min((w.h[m] - np.sign(nv[m]) * (w.N[m] @ (u - w.c))) / np.abs(nv[m])), 0.0))
-
-
 def hover_status(vehicle: Vehicle, zs: list[Zonotope], scale: np.ndarray, tol: float = 1e-7,
                  n_dirs: int = 4000, seed: int = 0) -> dict:
     """Interior / boundary / outside of u_hover = [0, 0, 0, m g] in the union V.

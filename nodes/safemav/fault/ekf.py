@@ -70,34 +70,6 @@ def _inv4(S, Si):
 
 
 @njit(cache=True)
-def _scalar_update(x, P, Hrow, nu, r, gate, PHt):
-    """Scalar measurement update, Huber-type: |nu|/sqrt(S) > gate inflates S (bounded influence).
-
-    Returns the normalised innovation nu/sqrt(S) (before inflation)."""
-    n = NX
-    for i in range(n):
-        t = 0.0
-        for j in range(n):
-            if Hrow[j] != 0.0:
-                t += P[i, j] * Hrow[j]
-        PHt[i] = t
-    S = r
-    for j in range(n):
-        S += Hrow[j] * PHt[j]
-    y = nu / np.sqrt(S)
-    ay = abs(y)
-    if ay > gate:
-        S = S * ay / gate
-    for i in range(n):
-        x[i] += PHt[i] * nu / S
-    for i in range(n):
-        ki = PHt[i] / S
-        for j in range(n):
-            P[i, j] -= ki * PHt[j]
-    return y
-
-
-@njit(cache=True)
 def ekf_step(x, P, dt, f_ref, gyro, T_meas, par, Apos, Aneg, tau, sig_f, fixed, out_y):
     """Predict + update in place.  Apos/Aneg (3, 6): moment rows of A for +/- thrust.
 
