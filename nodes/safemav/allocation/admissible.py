@@ -193,7 +193,7 @@ def hover_status(vehicle: Vehicle, zs: list[Zonotope], scale: np.ndarray, tol: f
     D /= np.linalg.norm(D, axis=1)[:, None]          # unit in scaled coordinates
     Draw = D * scale[None, :]                         # the same directions in raw units
     reach = np.zeros(len(D))
-    for z in containing:                              # vectorised _ray over all directions
+    for z in containing:                              # ray lengths, vectorised over directions
         nv = Draw @ z.N.T                             # (n_dirs, k)
         s_in = z.h - z.N @ (u - z.c)                  # room in +N direction
         s_out = z.h + z.N @ (u - z.c)                 # room in -N direction
