@@ -7,3 +7,15 @@ nmpc:
     rate_hz: 100.0
     deadline_ms: 40.0                      # core fallback only beyond this; ticks over 10 ms are counted as misses
     state_timeout_s: 0.1
+    # Healthy flight uses positive thrust only (allocation: healthy_bidirectional false), so the 4-D
+    # input box is the one whose every corner six unidirectional motors of Table 4.2 can produce
+    # (safemav.nmpc.params.derive_input_box / the "unidirectional" preset).
+    u_min: [-0.8, -0.8, -0.1, 8.0]
+    u_max: [0.8, 0.8, 0.1, 36.0]
+    weights:
+      # ASSUMED: roll/pitch-rate weight 10x the schema default. With the small yaw-moment bound of
+      # unidirectional motors the cheapest way to a 180 deg yaw step is a half flip about a horizontal
+      # axis (thesis Fig 4.14, high gain), which on the simulated vehicle (motor lag) dove into the
+      # ground; penalising roll/pitch rates keeps the yaw step a yaw rotation (safemav sim step).
+      q_w: [2.0, 2.0, 0.2]
+      qN_w: [2.0, 2.0, 0.2]

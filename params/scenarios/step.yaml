@@ -1,7 +1,7 @@
 description: thesis 4.8.1 — hover at (1, 0, 3) yaw 0, then the reference jumps to (-1, 0, 1) yaw 180 deg
 graph: sim_nmpc
 params: [missions/step.yaml]
-duration_s: 16
+duration_s: 22
 evaluate: step
 # the mission takes off to step_start; the jump happens step_hold_s after take-off completes. The
 # evaluation finds the jump in the reference itself (first change of the goal).

@@ -131,8 +131,13 @@ def test_telemetry_keys_and_payloads_are_the_original_cdr(ros, keys):
 
     raw = {}
     link = ground(keys, port)
-    sub = link.z.declare_subscriber("mav1/**", lambda s: raw.setdefault(str(s.key_expr), (
-        s.payload.to_bytes(), str(s.encoding))))
+    diags = []      # /diagnostics carries other nodes' status too (the bridge's own): keep every sample
+
+    def on_sample(s):
+        raw.setdefault(str(s.key_expr), (s.payload.to_bytes(), str(s.encoding)))
+        if str(s.key_expr) == "mav1/diagnostics":
+            diags.append(s.payload.to_bytes())
+    sub = link.z.declare_subscriber("mav1/**", on_sample)
     want = {"mav1/odometry", "mav1/mission/state", "mav1/motor_health", "mav1/nmpc/stats", "mav1/fcu/state",
             "mav1/battery", "mav1/diagnostics", "mav1/camera/image", "mav1/bridge/status"}
     try:
@@ -141,9 +146,11 @@ def test_telemetry_keys_and_payloads_are_the_original_cdr(ros, keys):
         assert deserialize_message(raw["mav1/odometry"][0], Odometry) == v.odom
         assert raw["mav1/odometry"][1] == "application/cdr;nav_msgs/msg/Odometry"
         assert raw["mav1/odometry"][0][:4] == serialize_message(v.odom)[:4]      # CDR encapsulation header
-        for name in (topics.NMPC_STATS, topics.MOTOR_HEALTH, topics.FCU_STATE, topics.DIAGNOSTICS):
+        for name in (topics.NMPC_STATS, topics.MOTOR_HEALTH, topics.FCU_STATE):
             typ, m = msgs_out[name]
             assert deserialize_message(raw["mav1" + name][0], typ) == m, name
+        typ, m = msgs_out[topics.DIAGNOSTICS]
+        assert ros.spin_until(lambda: any(deserialize_message(b, typ) == m for b in diags), timeout=5)
         assert deserialize_message(raw["mav1/battery"][0], BatteryState).voltage == pytest.approx(16.2)  # NaN fields
         assert "mav1/gcs/heartbeat" not in raw and not any(k.startswith("mav1/cmd") for k in raw)
         # decoded by the ground station

@@ -111,10 +111,17 @@ def step(series, sc: dict) -> dict:
     st = sc.get("step")
     if not st:
         return {}
-    t_s = float(st["at_s"])
     goal = np.array(st["goal"][:3])
     goal_yaw = float(st["goal"][3])
-    gt = series["gt"]
+    gt, ref = series["gt"], series["ref"]
+    if "at_s" in st:
+        t_s = float(st["at_s"])
+    else:                                   # the first reference that names the goal
+        hit = np.nonzero(np.linalg.norm(ref[:, 1:4] - goal, axis=1) < 1e-6)[0] if len(ref) else []
+        if not len(hit):
+            return {"settle_time_s": None}
+        t_s = float(ref[hit[0], 0])
+    m_out = {"step_time_s": t_s}
     post = gt[gt[:, 0] >= t_s]
     if len(post) < 10:
         return {}
@@ -132,8 +139,9 @@ def step(series, sc: dict) -> dict:
     start = gt[gt[:, 0] < t_s][-1, 1:4] if (gt[:, 0] < t_s).any() else post[0, 1:4]
     d = goal - start
     proj = (post[:, 1:4] - start) @ d / max(np.dot(d, d), 1e-9)
-    return {"settle_time_s": settle, "max_accel_mps2": float(np.percentile(acc, 99.5)) if len(acc) else None,
-            "overshoot_m": float(max(0.0, (proj.max() - 1.0) * np.linalg.norm(d)))}
+    m_out.update({"settle_time_s": settle, "max_accel_mps2": float(np.percentile(acc, 99.5)) if len(acc) else None,
+                  "overshoot_m": float(max(0.0, (proj.max() - 1.0) * np.linalg.norm(d)))})
+    return m_out
 
 
 def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
@@ -146,7 +154,7 @@ def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
     m.update(solver(series, "alloc"))
     m.update(fault(series, sc))
     m.update(step(series, sc))
-    if kind in ("showcase", "landing", "mission") or sc.get("end_state") == "Landed":
+    if sc.get("end_state") == "Landed":
         m.update(landed(series))
     if kind == "hover":
         tr = tracking(series, t0=settle)

@@ -48,6 +48,8 @@ class MissionParams:
     step_start: tuple[float, ...] = param([1.0, 0.0, 3.0, 0.0], length=4, doc="x, y, z, yaw [deg] before the step")
     step_goal: tuple[float, ...] = param([-1.0, 0.0, 1.0, 180.0], length=4, doc="x, y, z, yaw [deg] after the step")
     step_hold_s: float = param(6.0, gt=0, hi=600, unit="s", doc="hover at step_start this long, then jump")
+    step_preview: bool = param(False, doc="publish the coming jump in the reference horizon (false: a plain "
+                                          "setpoint change, as thesis 4.8.1 measures it)")
     geofence_min_m: tuple[float, ...] = param([-20.0, -20.0, -0.5], length=3)
     geofence_max_m: tuple[float, ...] = param([20.0, 20.0, 30.0], length=3)
     horizon_s: float = param(2.5, gt=0, hi=20, unit="s", doc="length of the published reference")
@@ -272,5 +274,9 @@ class Mission:
         if self.traj is None:
             return None
         n = int(round(self.p.horizon_s / self.p.sample_dt_s)) + 1
+        if self.p.mission == "step" and not self.p.step_preview and self.state == WAYPOINT:
+            r, v, a, y, w = self.traj.sample(t)          # the setpoint now, held over the horizon
+            return Reference(t, self.p.sample_dt_s, np.tile(r, (n, 1)), np.zeros((n, 3)), np.zeros((n, 3)),
+                             np.full(n, y), np.zeros(n))
         P, V, A, Y, W = self.traj.sample_horizon(t, n, self.p.sample_dt_s)
         return Reference(t, self.p.sample_dt_s, P, V, A, Y, W)
