@@ -85,11 +85,15 @@ class Setup:
         from safemav.sim.schema import SimConfig
 
         files = [str(ROOT / f) for f in FILES]
-        self.sim = P.load(SimConfig, files[:1], "sim", [s[4:] for s in sets if s.startswith("sim.")])
-        self.npar = P.load(NmpcNodeParams, files, "nmpc", [s[5:] for s in sets if s.startswith("nmpc.")])
+        # no wall-clock deadline in the pure harness: a solve that overran on a busy machine would
+        # take the core's fallback and make a run depend on the load (give nmpc.deadline_ms to test it)
+        if not any(s.startswith("nmpc.deadline_ms=") for s in sets):
+            sets = list(sets) + ["nmpc.deadline_ms=1000"]
+        self.sim = P.load(SimConfig, files[:1], "sim", [s for s in sets if s.startswith("sim.")])
+        self.npar = P.load(NmpcNodeParams, files, "nmpc", [s for s in sets if s.startswith("nmpc.")])
         self.apar = P.load(AllocationNodeParams, files, "allocation",
-                           [s[11:] for s in sets if s.startswith("allocation.")])
-        self.fpar = P.load(FaultParams, files, "fault", [s[6:] for s in sets if s.startswith("fault.")])
+                           [s for s in sets if s.startswith("allocation.")])
+        self.fpar = P.load(FaultParams, files, "fault", [s for s in sets if s.startswith("fault.")])
         self.recovery = recovery or getattr(self.npar, "recovery", None) or P.build(RecoveryParams, {})
         self.nmpc = Nmpc(self.npar)
         self._alloc_cache: dict = {}
@@ -247,7 +251,9 @@ def run(setup: Setup, case: Case, recovery: RecoveryParams | None = None, trace:
     YE = np.degrees(np.array(log_yawerr))
     err = np.linalg.norm(R - REF, axis=1)
     post = T > t_fail
-    crashed = bool(plant.state.crashed or plant.state.on_ground) or len(T) < n_ctrl
+    g = sim.plant.ground
+    hit_ground = bool(post.any() and np.min(R[post, 2]) < g.z_m + g.gear_height_m + 0.05)
+    crashed = bool(plant.state.crashed or plant.state.on_ground or hit_ground) or len(T) < n_ctrl
     alt_loss = float(np.max(REF[post, 2] - R[post, 2])) if post.any() else math.nan
     ok = (err < 0.2) & (YE < 15.0)
     # recovered: inside the bounds from some time after the failure to the end (last 1 s at least)

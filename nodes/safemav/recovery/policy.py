@@ -52,10 +52,12 @@ class RecoveryParams:
     tilt_ok_rad: float = param(0.2, gt=0, hi=1.5, unit="rad", assumed=True,
                                doc="tilt below which stage 2 may start")
     # ---------------------------------------------------------------- NMPC
-    box: str = param("admissible", choices=["admissible", "healthy"],
-                     doc="NMPC input box after the failure: reduced box inside the admissible set "
-                         "(eq 4.9 with the motor failed) or the healthy one")
-    box_mz_nm: float = param(0.06, gt=0, hi=1.0, unit="N m", assumed=True,
+    box: str = param("hover_cut", choices=["admissible", "hover_cut", "healthy"],
+                     doc="NMPC input box after the failure: 'admissible' = every corner in the projection "
+                         "of the admissible set (eq 4.9, motor failed) for the thrust range box_thrust_n; "
+                         "'hover_cut' = roll/pitch half width admissible at T = m g, thrust range of the "
+                         "healthy box; 'healthy' = unchanged")
+    box_mz_nm: float = param(0.15, gt=0, hi=1.0, unit="N m", assumed=True,
                              doc="yaw-moment half width of the reduced box")
     box_thrust_n: tuple[float, ...] = param([13.0, 25.0], length=2, gt=0, unit="N", assumed=True,
                                             doc="collective-thrust range of the reduced box")
@@ -67,6 +69,10 @@ class RecoveryParams:
                                            doc="NMPC orientation gain in stage 2 (low yaw gain)")
     q_w_post: tuple[float, ...] = param([0.5, 0.5, 0.5], length=3, lo=0, assumed=True,
                                         doc="NMPC body-rate gain after the failure (damping)")
+    pos_gain_scale: float = param(1.0, gt=0, hi=10, assumed=True,
+                                  doc="NMPC position gains (q_r, qN_r) x this after the failure")
+    vel_gain_scale: float = param(1.0, gt=0, hi=10, assumed=True,
+                                  doc="NMPC velocity gains (q_v, qN_v) x this after the failure")
     r_u_post: tuple[float, ...] = param([2.0, 2.0, 20.0, 0.02], length=4, lo=0, assumed=True,
                                         doc="NMPC input weights after the failure (yaw moment expensive)")
     # ---------------------------------------------------------------- allocation
@@ -195,12 +201,16 @@ class RecoveryPolicy:
             return None
         self.failed[i] = True
         self.boxes = {}
-        if self.p.box == "admissible":
+        if self.p.box != "healthy":
+            mg = self.vehicle.hover_thrust_n
+            tr = self.p.box_thrust_n if self.p.box == "admissible" else (mg - 1e-3, mg + 1e-3)
             for stage, strat in (("stabilise", "drop_yaw"), ("recover", self.p.strategy)):
-                r = reduced_box(self.vehicle, self.failed, strat, self.p.box_mz_nm, self.p.box_thrust_n,
-                                self.p.box_margin)
+                r = reduced_box(self.vehicle, self.failed, strat, self.p.box_mz_nm, tr, self.p.box_margin)
                 if r is not None:
-                    self.boxes[stage] = (tuple(r[0]), tuple(r[1]))
+                    lo, hi = list(r[0]), list(r[1])
+                    if self.p.box == "hover_cut":
+                        lo[3], hi[3] = self.healthy_box[0][3], self.healthy_box[1][3]
+                    self.boxes[stage] = (tuple(lo), tuple(hi))
                     self.box_info[stage] = r[2]
         if math.isnan(self.t_failure):
             self.t_failure = t
@@ -236,7 +246,11 @@ class RecoveryPolicy:
             return NmpcConfig(self.healthy_box[0], self.healthy_box[1], w)
         qq = self.p.q_q_stabilise if self.stage == "stabilise" else self.p.q_q_recover
         w = dataclasses.replace(w, q_q=tuple(qq), qN_q=tuple(qq), q_w=tuple(self.p.q_w_post),
-                                qN_w=tuple(self.p.q_w_post), r_u=tuple(self.p.r_u_post))
+                                qN_w=tuple(self.p.q_w_post), r_u=tuple(self.p.r_u_post),
+                                q_r=tuple(self.p.pos_gain_scale * np.asarray(w.q_r)),
+                                qN_r=tuple(self.p.pos_gain_scale * np.asarray(w.qN_r)),
+                                q_v=tuple(self.p.vel_gain_scale * np.asarray(w.q_v)),
+                                qN_v=tuple(self.p.vel_gain_scale * np.asarray(w.qN_v)))
         self.box = self.boxes.get(self.stage, self.healthy_box)
         return NmpcConfig(self.box[0], self.box[1], w)
 
