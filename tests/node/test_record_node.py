@@ -351,3 +351,26 @@ def test_close_writes_what_is_still_queued(ros, tmp_path):
         got = [d.data for _, _, _, d in make_reader(f, decoder_factories=[DecoderFactory()])
                .iter_decoded_messages(topics=["/queued"])]
     assert got == [str(k) for k in range(15)]
+
+
+def test_replay_of_a_split_bag_directory(ros, tmp_path):
+    from std_msgs.msg import String
+
+    from safemav.record import schema as S
+    from safemav.record.bag import BagWriter, WriterConfig
+    w = BagWriter(tmp_path / "bag", WriterConfig(split_duration_s=0.1))
+    w.add_topic("/s", "std_msgs/msg/String", S.ros2msg_schema("std_msgs/msg/String"))
+    for k in range(30):
+        w.write("/s", serialize_message(String(data=str(k))), 10**9 + k * 10**7)
+    assert len(w.close()) >= 3
+    sink = ros.node("sink3")
+    got = []
+    sink.create_subscription(String, "/s", lambda m: got.append(m.data), 100)
+    n = [0]
+
+    def step(topic, log_ns, data):
+        n[0] += 1
+        assert ros.spin_until(lambda: len(got) >= n[0], 5)
+    res = replay(tmp_path / "bag", ros.context, lockstep=True, wait_for=["/s"], on_message=step)
+    assert res.published == {"/s": 30}
+    assert got == [str(k) for k in range(30)]

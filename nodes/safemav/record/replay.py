@@ -70,7 +70,8 @@ def replay(path: str | Path, context=None, *, node=None, topics=None, exclude=No
            on_message: Callable[[str, int, bytes], None] | None = None,
            wait_for: list[str] | None = None, wait_timeout_s: float = 10.0,
            stop: Callable[[], bool] | None = None) -> ReplayResult:
-    """Publish the messages of ``path`` on ``context`` (or through an existing ``node``).
+    """Publish the messages of ``path`` (an MCAP file or a bag directory) on ``context`` (or
+    through an existing ``node``).
 
     ``on_message(topic, log_time_ns, data)`` is called after each message is published (in
     lockstep the caller typically spins its nodes there until they processed it).  ``wait_for``:
@@ -94,80 +95,96 @@ def replay(path: str | Path, context=None, *, node=None, topics=None, exclude=No
     res = ReplayResult()
     t_wall0 = time.monotonic()
     created = []
+    files = []
     try:
-        with open(path, "rb") as f:
+        from .series import bag_files
+        paths = bag_files(path)
+        if not paths:
+            raise ValueError(f"{path}: no .mcap files")
+        readers, summaries = [], []
+        for fp in paths:
+            f = open(fp, "rb")
+            files.append(f)
             reader = make_reader(f)
             try:
                 summary = reader.get_summary()
             except McapError as e:
-                raise ValueError(f"{path}: unreadable summary ({e}) — run `safemav mcap recover {path}` first") from None
+                raise ValueError(f"{fp}: unreadable summary ({e}) — run `safemav mcap recover {fp}` first") from None
             if summary is None or summary.statistics is None:
-                raise ValueError(f"{path}: no summary (truncated?) — run `safemav mcap recover {path}` first")
-            st = summary.statistics
-            timing = ReplayTiming(opts, st.message_start_time, st.message_end_time)
-            pubs = {}
+                raise ValueError(f"{fp}: no summary (truncated?) — run `safemav mcap recover {fp}` first")
+            readers.append(reader)
+            summaries.append(summary)
+        stats = [sm.statistics for sm in summaries if sm.statistics.message_count]
+        if not stats:
+            return res
+        timing = ReplayTiming(opts, min(x.message_start_time for x in stats), max(x.message_end_time for x in stats))
+        pubs: dict[str, object] = {}         # topic -> publisher
+        topic_of: list[dict[int, str]] = []  # per file: channel id -> topic
+        for summary in summaries:
+            ids = {}
             for ch in summary.channels.values():
                 if (want and ch.topic not in want) or ch.topic in never:
                     continue
                 if ch.topic == "/clock" and opts.clock:
                     res.skipped_topics[ch.topic] = "recorded clock replaced by the replay's /clock (use clock=False to replay it)"
                     continue
-                sch = summary.schemas.get(ch.schema_id)
-                if ch.message_encoding != "cdr" or sch is None:
-                    res.skipped_topics[ch.topic] = f"encoding {ch.message_encoding!r} not replayable"
-                    continue
-                try:
-                    cls = message_class(sch.name)
-                except Exception as e:
-                    res.skipped_topics[ch.topic] = f"type {sch.name} unavailable: {e}"
-                    continue
-                pubs[ch.id] = (ch.topic, node.create_publisher(cls, ch.topic, _qos(ch.metadata, opts.lockstep)))
-                created.append(pubs[ch.id][1])
-                res.published.setdefault(ch.topic, 0)
-            clock_pub = node.create_publisher(Clock, "/clock", 10) if opts.clock else None
-            if clock_pub is not None:
-                created.append(clock_pub)
-            if wait_for:
-                by_topic = {t: p for t, p in pubs.values()}
-                end = time.monotonic() + wait_timeout_s
-                waiting = [by_topic[t] for t in wait_for if t in by_topic]
-                while time.monotonic() < end and not all(p.get_subscription_count() > 0 for p in waiting):
-                    time.sleep(0.02)
-                time.sleep(0.2)  # the graph sees the reader before the reliable writer has matched it
-            topic_names = sorted({t for t, _ in pubs.values()})
-            t_wall0 = time.monotonic()
+                if ch.topic not in pubs:
+                    sch = summary.schemas.get(ch.schema_id)
+                    if ch.message_encoding != "cdr" or sch is None:
+                        res.skipped_topics[ch.topic] = f"encoding {ch.message_encoding!r} not replayable"
+                        continue
+                    try:
+                        cls = message_class(sch.name)
+                    except Exception as e:
+                        res.skipped_topics[ch.topic] = f"type {sch.name} unavailable: {e}"
+                        continue
+                    pubs[ch.topic] = node.create_publisher(cls, ch.topic, _qos(ch.metadata, opts.lockstep))
+                    created.append(pubs[ch.topic])
+                    res.published.setdefault(ch.topic, 0)
+                ids[ch.id] = ch.topic
+            topic_of.append(ids)
+        clock_pub = node.create_publisher(Clock, "/clock", 10) if opts.clock else None
+        if clock_pub is not None:
+            created.append(clock_pub)
+        if wait_for:
+            end = time.monotonic() + wait_timeout_s
+            waiting = [pubs[t] for t in wait_for if t in pubs]
+            while time.monotonic() < end and not all(p.get_subscription_count() > 0 for p in waiting):
+                time.sleep(0.02)
+            time.sleep(0.2)  # the graph sees the reader before the reliable writer has matched it
+        topic_names = sorted(pubs)
+        t_wall0 = time.monotonic()
 
-            def publish_clock(ns: int):
-                due = timing.wall_offset_s(ns)
-                _sleep_until(t_wall0 + due)
-                m = Clock()
-                m.clock.sec, m.clock.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
-                clock_pub.publish(m)
-                res.clock_ticks += 1
+        def publish_clock(ns: int):
+            _sleep_until(t_wall0 + timing.wall_offset_s(ns))
+            m = Clock()
+            m.clock.sec, m.clock.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+            clock_pub.publish(m)
+            res.clock_ticks += 1
 
-            i = 0
-            while timing.passes is None or i < timing.passes:
-                if not topic_names:
-                    break
+        i = 0
+        while (timing.passes is None or i < timing.passes) and topic_names:
+            for reader, ids in zip(readers, topic_of):
                 for _, ch, msg in reader.iter_messages(topics=topic_names, start_time=timing.start_ns,
                                                        end_time=timing.end_ns + 1, log_time_order=True):
                     if stop is not None and stop():
                         return res
-                    entry = pubs.get(ch.id)
-                    if entry is None:
+                    topic = ids.get(ch.id)
+                    if topic is None:
                         continue
                     rt = timing.replay_ns(msg.log_time, i)
                     for ns in timing.clock_ticks(rt):
                         publish_clock(ns)
                     _sleep_until(t_wall0 + timing.wall_offset_s(rt))
-                    topic, pub = entry
-                    pub.publish(msg.data)
+                    pubs[topic].publish(msg.data)
                     res.published[topic] += 1
                     if on_message is not None:
                         on_message(topic, msg.log_time, msg.data)
-                i += 1
-                res.passes = i
+            i += 1
+            res.passes = i
     finally:
+        for f in files:
+            f.close()
         res.wall_s = time.monotonic() - t_wall0
         if own_node:
             node.destroy_node()
