@@ -111,6 +111,8 @@ def test_sigkill_leaves_a_recoverable_file(ros, tmp_path):
     recovered = sum(len(v) for v in got.values())
     rate = sum(r for _, r in loadgen.GRAPH.values())
     # only the open chunk (at most chunk_max_age of traffic, plus delivery slack) may be missing
+    print(f"SIGKILL: published {n_pub} before the kill, recovered {recovered} ({res.chunks} chunks, "
+          f"{res.bytes_total - res.bytes_read} bytes of an unfinished chunk dropped)")
     assert recovered >= n_pub - rate * (chunk_age + 0.5), (recovered, n_pub)
     assert recovered <= n_pub
     for topic, msgs in got.items():  # what was recovered is a gap-free prefix of what was published
