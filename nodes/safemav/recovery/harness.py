@@ -57,6 +57,7 @@ class Result:
     final_yaw_err_deg: float
     recovered: bool
     recovery_time_s: float
+    pos_recovered: bool             # the position part alone (free heading, drop_yaw)
     rmse_post_m: float
     crashed: bool
     reversals: int
@@ -265,13 +266,17 @@ def run(setup: Setup, case: Case, recovery: RecoveryParams | None = None, trace:
         if T[-1] - T[i0] >= 1.0 - 1e-9:
             recovered = True
             rec_t = float(T[i0] - t_fail)
+    okp = err < 0.2
+    pos_recovered = bool(not crashed and post.any() and okp[-1]
+                         and (lambda b: T[-1] - T[(b[-1] + 1) if len(b) else np.flatnonzero(post)[0]] >= 1.0 - 1e-9)(
+                             np.flatnonzero(~okp & post)))
     res = Result(
         case=case, detected=not math.isnan(t_det), detect_delay_s=float(t_det - t_fail),
         wrong_motor=bool(det_motor >= 0 and det_motor != case.motor), alt_loss_m=alt_loss,
         max_pos_err_m=float(err[post].max()) if post.any() else math.nan,
         max_yaw_err_deg=float(YE[post].max()) if post.any() else math.nan,
         final_pos_err_m=float(err[-1]), final_yaw_err_deg=float(YE[-1]), recovered=recovered,
-        recovery_time_s=rec_t, rmse_post_m=float(np.sqrt(np.mean(err[post] ** 2))) if post.any() else math.nan,
+        recovery_time_s=rec_t, pos_recovered=pos_recovered, rmse_post_m=float(np.sqrt(np.mean(err[post] ** 2))) if post.any() else math.nan,
         crashed=crashed, reversals=reversals, stages=[(round(a - t_fail, 3), b) for a, b in pol.events],
         box=[list(map(float, pol.box[0])), list(map(float, pol.box[1]))])
     if trace:

@@ -210,6 +210,9 @@ class RecoveryPolicy:
                     lo, hi = list(r[0]), list(r[1])
                     if self.p.box == "hover_cut":
                         lo[3], hi[3] = self.healthy_box[0][3], self.healthy_box[1][3]
+                    # never wider than the healthy box (its limits may have other reasons)
+                    lo = [max(a, b) for a, b in zip(lo, self.healthy_box[0])]
+                    hi = [min(a, b) for a, b in zip(hi, self.healthy_box[1])]
                     self.boxes[stage] = (tuple(lo), tuple(hi))
                     self.box_info[stage] = r[2]
         if math.isnan(self.t_failure):
