@@ -13,6 +13,7 @@ NODES = {
     "allocation_node": "safemav.allocation.node:main",
     "fault_node": "safemav.fault.node:main",
     "mission_node": "safemav.mission.node:main",
+    "mpc_node": "safemav.mpc.node:main",
     "recorder_node": "safemav.record.node:main",
 }
 

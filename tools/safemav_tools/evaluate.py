@@ -144,6 +144,104 @@ def step(series, sc: dict) -> dict:
     return m_out
 
 
+# ---------------------------------------------------------------- AABM: per-axis tracking (thesis 3.7.2)
+
+def moving_window(ref, speed_min_mps: float = 1e-3) -> tuple[float, float] | None:
+    """(t0, t1) of the last interval in which the reference moves (faster than ``speed_min_mps``):
+    the print path after its transfer and settling hover."""
+    if len(ref) < 3:
+        return None
+    dt = np.diff(ref[:, 0])
+    ok = dt > 1e-6
+    sp = np.zeros(len(dt))
+    sp[ok] = np.linalg.norm(np.diff(ref[:, 1:4], axis=0)[ok], axis=1) / dt[ok]
+    moving = sp > speed_min_mps
+    if not moving.any():
+        return None
+    i1 = int(np.nonzero(moving)[0][-1])
+    i0 = i1
+    while i0 > 0 and moving[i0 - 1]:
+        i0 -= 1
+    return float(ref[i0, 0]), float(ref[i1 + 1, 0])
+
+
+def axis_errors(series, sc: dict) -> tuple[np.ndarray, tuple[float, float]] | None:
+    """Per-axis errors truth - reference (n, 3) over the print window and the window. The reference
+    (its first point, 20 Hz) is interpolated linearly to the truth stamps: holding it would add up
+    to v / 20 Hz = 2.5 mm of error at 5 cm/s."""
+    gt, ref = series["gt"], series["ref"]
+    if len(gt) < 2 or len(ref) < 3:
+        return None
+    cfg = sc.get("aabm") or {}
+    win = moving_window(ref, float(cfg.get("speed_min_mps", 1e-3)))
+    if "t0_s" in cfg or "t1_s" in cfg:
+        w0, w1 = win if win else (ref[0, 0], ref[-1, 0])
+        win = (float(cfg.get("t0_s", w0)), float(cfg.get("t1_s", w1)))
+    if win is None:
+        return None
+    m = (gt[:, 0] >= win[0]) & (gt[:, 0] <= win[1])
+    if m.sum() < 2:
+        return None
+    rr = np.stack([np.interp(gt[m, 0], ref[:, 0], ref[:, 1 + i]) for i in range(3)], axis=1)
+    return gt[m, 1:4] - rr, win
+
+
+def aabm(series, sc: dict) -> dict:
+    """Thesis 3.7.2 / Fig 3.20: per-axis max |error|, RMSE and percentiles over the print window."""
+    got = axis_errors(series, sc)
+    if got is None:
+        return {"aabm_max_axis_err_m": None}
+    e, (t0, t1) = got
+    a = np.abs(e)
+    return {"aabm_window_s": [t0, t1], "aabm_samples": int(len(e)),
+            "aabm_max_abs_err_xyz_m": [float(x) for x in a.max(axis=0)],
+            "aabm_rmse_xyz_m": [float(x) for x in np.sqrt(np.mean(e ** 2, axis=0))],
+            "aabm_mean_err_xyz_m": [float(x) for x in e.mean(axis=0)],
+            "aabm_p95_abs_err_xyz_m": [float(x) for x in np.percentile(a, 95, axis=0)],
+            "aabm_max_axis_err_m": float(a.max()),
+            "aabm_within_thesis_1p5cm": bool(a.max() <= 0.015),
+            "aabm_within_goal_0p5cm": bool(a.max() <= 0.005)}
+
+
+def plot_axis_box(series, sc: dict, out: Path) -> list[Path]:
+    """Box plot of the per-axis errors over the print window (thesis Fig 3.20) and the path (Fig 3.19)."""
+    got = axis_errors(series, sc)
+    if got is None:
+        return []
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    e, (t0, t1) = got
+    fig, ax = plt.subplots(figsize=(5, 4))
+    ax.boxplot([100 * e[:, i] for i in range(3)], whis=(0, 100))
+    ax.set_xticks([1, 2, 3], ["x", "y", "z"])
+    ax.axhline(1.5, color="r", lw=0.8, ls="--", label="thesis bound ±1.5 cm")
+    ax.axhline(-1.5, color="r", lw=0.8, ls="--")
+    ax.axhline(0.5, color="g", lw=0.8, ls=":", label="goal ±0.5 cm")
+    ax.axhline(-0.5, color="g", lw=0.8, ls=":")
+    ax.set_ylabel("position error [cm]")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(f"{sc.get('_name', '')}: per-axis error, {t1 - t0:.0f} s (whiskers: min/max)", fontsize=9)
+    fig.tight_layout()
+    p1 = out / "axis_box.png"
+    fig.savefig(p1, dpi=90)
+    plt.close(fig)
+    gt, ref = series["gt"], series["ref"]
+    m = (gt[:, 0] >= t0) & (gt[:, 0] <= t1)
+    mr = (ref[:, 0] >= t0) & (ref[:, 0] <= t1)
+    fig = plt.figure(figsize=(6, 5))
+    ax3 = fig.add_subplot(projection="3d")
+    ax3.plot(ref[mr, 1], ref[mr, 2], ref[mr, 3], "--", lw=0.8, label="reference")
+    ax3.plot(gt[m, 1], gt[m, 2], gt[m, 3], lw=0.6, label="truth")
+    ax3.set_xlabel("x [m]"); ax3.set_ylabel("y [m]"); ax3.set_zlabel("z [m]")
+    ax3.legend(fontsize=8)
+    fig.tight_layout()
+    p2 = out / "path_3d.png"
+    fig.savefig(p2, dpi=90)
+    plt.close(fig)
+    return [p1, p2]
+
+
 def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
     gt = series["gt"]
     sim_t = float(gt[-1, 0] - gt[0, 0]) if len(gt) > 1 else 0.0
@@ -159,6 +257,9 @@ def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
     if kind == "hover":
         tr = tracking(series, t0=settle)
         m["hover_rmse_m"] = tr.get("position_rmse_m")
+    if kind == "aabm":
+        m.update(aabm(series, sc))
+        m.update(solver(series, "mpc"))
     m["mission_states"] = [s for _, s, _ in series["mission"]]
     m["events"] = [f"{t:.2f}s {n}: {msg}" for t, n, lvl, msg in series["events"]][:50]
     m["passed"] = _passed(kind, m, sc)
@@ -240,6 +341,8 @@ def plot(series, sc, out: Path) -> list[Path]:
         fig.savefig(p, dpi=90)
         plt.close(fig)
         paths.append(p)
+    if "axis_box" in (sc.get("plots") or []):
+        paths += plot_axis_box(series, sc, out)
     return paths
 
 
@@ -257,7 +360,8 @@ SUMMARY_KEYS = ["simulated_s", "real_time_factor", "hover_rmse_m", "position_rms
                 "settle_time_s", "max_accel_mps2", "overshoot_m", "detection_delay_s", "altitude_loss_m",
                 "recovered", "recovery_time_s", "false_positives", "post_failure_position_rmse_m", "landed",
                 "nmpc_solve_median_ms", "nmpc_solve_p99_ms", "nmpc_deadline_misses", "nmpc_fallbacks",
-                "alloc_solve_median_ms", "alloc_solve_p99_ms"]
+                "alloc_solve_median_ms", "alloc_solve_p99_ms", "aabm_max_abs_err_xyz_m", "aabm_rmse_xyz_m",
+                "aabm_max_axis_err_m", "mpc_solve_median_ms", "mpc_solve_p99_ms", "mpc_fallbacks"]
 
 
 def print_summary(doc: dict, plots, mcap, out: Path) -> None:

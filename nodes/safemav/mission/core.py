@@ -1,7 +1,9 @@
 """Mission state machine and reference generation (pure).
 
 Missions: ``waypoints`` (take-off, a waypoint pattern, landing — the showcase), ``hover`` (take-off
-and hold) and ``step`` (the thesis 4.8.1 jump: hover at A, then the reference jumps to B).
+and hold), ``step`` (the thesis 4.8.1 jump: hover at A, then the reference jumps to B) and ``path``
+(a time-parametrised reference: the AABM wavy print path of thesis 3.7.2 or a polyline of
+``path_points``, flown after a transfer to its start point).
 
 States: Idle → Arming → TakeOff → Waypoint → Land → Landed, with Hold (freeze the reference where it
 is) and Abort (land now) reachable from any flying state by command or by the link-loss policy.
@@ -17,7 +19,7 @@ import numpy as np
 from safemav.common.params import param, section
 from safemav.common.vehicle import Vehicle
 
-from .trajectory import Segment, Trajectory, waypoint_trajectory, wrap
+from .trajectory import Segment, Trajectory, polyline_path, waypoint_trajectory, wavy_print_path, wrap
 
 IDLE, ARMING, TAKEOFF, WAYPOINT, HOLD, LAND, LANDED, ABORT = (
     "Idle", "Arming", "TakeOff", "Waypoint", "Hold", "Land", "Landed", "Abort")
@@ -27,7 +29,7 @@ FLYING = (TAKEOFF, WAYPOINT, HOLD, LAND, ABORT)
 @dataclass(frozen=True)
 class MissionParams:
     vehicle: Vehicle = section(Vehicle)
-    mission: str = param("waypoints", choices=["waypoints", "hover", "step"])
+    mission: str = param("waypoints", choices=["waypoints", "hover", "step", "path"])
     auto_start: bool = param(True, doc="start by itself once the vehicle is connected")
     start_delay_s: float = param(1.0, lo=0, hi=600, unit="s")
     arm_timeout_s: float = param(10.0, gt=0, hi=120, unit="s")
@@ -50,6 +52,19 @@ class MissionParams:
     step_hold_s: float = param(6.0, gt=0, hi=600, unit="s", doc="hover at step_start this long, then jump")
     step_preview: bool = param(False, doc="publish the coming jump in the reference horizon (false: a plain "
                                           "setpoint change, as thesis 4.8.1 measures it)")
+    path_generator: str = param("wavy_print", choices=["wavy_print", "points"],
+                                doc="path mission: the AABM print path (thesis 3.7.2) or the polyline path_points")
+    path_points: tuple[float, ...] = param([0.0, 0.0, 1.0, 1.0, 0.0, 1.0], doc="x, y, z [m] per point (flat list)")
+    path_center: tuple[float, ...] = param([0.0, 0.0, 1.0], length=3, unit="m",
+                                           doc="wavy_print: centre of the circle, height of the first layer")
+    path_radius_m: float = param(0.4, gt=0, hi=20, unit="m", doc="wavy_print")
+    path_wave_m: float = param(0.03, lo=0, hi=2, unit="m", doc="wavy_print: radial wave amplitude")
+    path_lobes: int = param(8, lo=0, hi=100, doc="wavy_print: waves per turn")
+    path_layers: int = param(10, lo=1, hi=100, doc="wavy_print: turns (layers)")
+    path_layer_h_m: float = param(0.02, lo=0, hi=1, unit="m", doc="wavy_print: rise per layer")
+    path_speed_mps: float = param(0.05, gt=0, hi=15, unit="m/s", doc="path: maximum speed (thesis AABM: 5 cm/s)")
+    path_ramp_s: float = param(5.0, lo=0, hi=120, unit="s", doc="path: smooth speed ramps at both ends")
+    path_settle_s: float = param(5.0, lo=0, hi=600, unit="s", doc="path: hover at the start point first")
     geofence_min_m: tuple[float, ...] = param([-20.0, -20.0, -0.5], length=3)
     geofence_max_m: tuple[float, ...] = param([20.0, 20.0, 30.0], length=3)
     horizon_s: float = param(2.5, gt=0, hi=20, unit="s", doc="length of the published reference")
@@ -63,6 +78,23 @@ class MissionParams:
             for a in range(3):
                 if not self.geofence_min_m[a] <= self.waypoints[i + a] <= self.geofence_max_m[a]:
                     raise ValueError(f"waypoint {i // 4 + 1} is outside the geofence")
+        if len(self.path_points) % 3 or len(self.path_points) < 6:
+            raise ValueError("path_points must hold 3 numbers (x, y, z) per point, at least two points")
+        if self.mission == "path":
+            for k, p in enumerate(self.path_bounds()):
+                for a in range(3):
+                    if not self.geofence_min_m[a] <= p[a] <= self.geofence_max_m[a]:
+                        raise ValueError(f"the path ({self.path_generator}) leaves the geofence")
+
+    def path_bounds(self) -> list:
+        """Corners of a box that contains the path (for the geofence check)."""
+        if self.path_generator == "points":
+            P = np.asarray(self.path_points, float).reshape(-1, 3)
+            return [P.min(axis=0), P.max(axis=0)]
+        c = np.asarray(self.path_center, float)
+        d = self.path_radius_m + self.path_wave_m
+        top = self.path_layers * self.path_layer_h_m
+        return [c - [d, d, 0.0], c + [d, d, top]]
 
     def waypoint_list(self) -> list[tuple[float, float, float, float]]:
         w = self.waypoints
@@ -264,11 +296,30 @@ class Mission:
             self.step_time = t + p.step_hold_s
             self._go(t, WAYPOINT, "take-off complete: step")
             return
+        if p.mission == "path":
+            path = self._path(t, yaw)
+            transfer = Segment(t, here, path.p0, yaw, yaw, p.cruise_speed_mps, p.max_accel_mps2,
+                               math.radians(p.yaw_rate_dps))
+            path = self._path(transfer.t_end, yaw)
+            self.traj = Trajectory([transfer, path])
+            self.arrivals = [transfer.t_end, path.t_end]
+            self.path = path
+            self.wp_index = 0
+            self._go(t, WAYPOINT, "take-off complete: path")
+            return
         wps = p.waypoint_list() * p.loops
         self.traj, self.arrivals = waypoint_trajectory(t, here, yaw, wps, p.cruise_speed_mps, p.max_accel_mps2,
                                                        math.radians(p.yaw_rate_dps), p.hold_s)
         self.wp_index = 0
         self._go(t, WAYPOINT, "take-off complete")
+
+    def _path(self, t0: float, yaw: float):
+        p = self.p
+        if p.path_generator == "points":
+            return polyline_path(t0, np.asarray(p.path_points, float).reshape(-1, 3), p.path_speed_mps,
+                                 p.path_ramp_s, p.path_settle_s, yaw)
+        return wavy_print_path(t0, p.path_center, p.path_radius_m, p.path_wave_m, p.path_lobes, p.path_layers,
+                               p.path_layer_h_m, p.path_speed_mps, p.path_ramp_s, p.path_settle_s, yaw)
 
     def _sample(self, t: float) -> Reference | None:
         if self.traj is None:

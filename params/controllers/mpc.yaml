@@ -1,0 +1,19 @@
+# Linear position MPC with soft state constraints (thesis 3.4-3.5), AABM variant (3.7.1): first-order
+# attitude model (eq 3.26), 50 ms x 1.0 s horizon, bounded integral terms (eq 3.27), time-varying
+# full-state references. Gains and model coefficients: the schema defaults (safemav.mpc.params,
+# marked ASSUMED there) unless set here. The attitude loop it commands is the PixRacer's (emulated
+# in simulation: sim.emulator.px4.*).
+mpc:
+  ros__parameters:
+    model: aabm
+    dt_s: 0.05                 # thesis
+    horizon_steps: 20          # thesis AABM: 1.0 s
+    rate_hz: 20.0              # thesis: 20 Hz position loop
+    output_rate_hz: 100.0      # the last solve re-sent every 10 ms (PX4 offboard stream, simulator lockstep)
+    state_timeout_s: 0.1
+    tick_deadline_ms: 10.0
+    use_rates: false
+# The MAVLink node drives PX4 with SET_ATTITUDE_TARGET in this graph.
+mavlink:
+  ros__parameters:
+    output_mode: attitude

@@ -1,0 +1,16 @@
+description: the onboard linear-MPC graph (estimation, mission, linear MPC, MAVLink in attitude mode) against the simulator; the emulated PixRacer closes the attitude loop (thesis 3.4, Fig 3.1)
+params: [vehicles/hex_bidir.yaml, controllers/estimation.yaml, controllers/mpc.yaml]
+processes:
+  - name: sim
+    nodes:
+      - {name: sim, class: "safemav.sim.node:SimNode", params: [sim/default.yaml]}
+  - name: link
+    nodes:
+      - {name: mavlink, class: "safemav.mavlink.node:MavlinkNode", params: [link/sim.yaml, controllers/mpc.yaml]}   # mpc.yaml after sim.yaml: output_mode attitude
+  - name: estimation
+    nodes:
+      - {name: estimation, class: "safemav.estimation.node:EstimationNode"}
+  - name: control
+    nodes:
+      - {name: mpc, class: "safemav.mpc.node:MpcNode"}
+      - {name: mission, class: "safemav.mission.node:MissionNode"}
