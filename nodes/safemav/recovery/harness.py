@@ -183,7 +183,7 @@ def run(setup: Setup, case: Case, recovery: RecoveryParams | None = None, trace:
     f = np.zeros(6)
     last_sign = np.ones(6)
     reversals = 0
-    log_t, log_r, log_ref, log_yawerr, log_f, log_u = [], [], [], [], [], []
+    log_t, log_r, log_ref, log_yawerr, log_f, log_u, log_q, log_w = [], [], [], [], [], [], [], []
     ekf_dt = 0.0025
     fail_injected = False
     for k in range(n_ctrl):
@@ -244,6 +244,8 @@ def run(setup: Setup, case: Case, recovery: RecoveryParams | None = None, trace:
         log_yawerr.append(abs((quat.yaw(st2.q_WB) - yaw_ref + math.pi) % (2 * math.pi) - math.pi))
         log_f.append(f.copy())
         log_u.append(sol.u0.copy())
+        log_q.append(st2.q_WB.copy())
+        log_w.append(st2.w_B.copy())
         if st2.crashed or (st2.on_ground and t > t_fail):
             break
     T = np.array(log_t)
@@ -280,6 +282,6 @@ def run(setup: Setup, case: Case, recovery: RecoveryParams | None = None, trace:
         crashed=crashed, reversals=reversals, stages=[(round(a - t_fail, 3), b) for a, b in pol.events],
         box=[list(map(float, pol.box[0])), list(map(float, pol.box[1]))])
     if trace:
-        res.trace = {"t": T, "r": R, "ref": REF, "yaw_err_deg": YE, "f": np.array(log_f), "u": np.array(log_u),
+        res.trace = {"t": T, "r": R, "ref": REF, "yaw_err_deg": YE, "f": np.array(log_f), "u": np.array(log_u), "q": np.array(log_q), "w": np.array(log_w),
                      "t_fail": t_fail, "t_det": t_det}
     return res

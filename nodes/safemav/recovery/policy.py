@@ -65,12 +65,13 @@ class RecoveryParams:
                               doc="roll/pitch half width = this x the largest one whose corners are admissible")
     q_q_stabilise: tuple[float, ...] = param([5.0, 5.0, 0.0], length=3, lo=0, assumed=True,
                                              doc="NMPC orientation gain in stage 1 (yaw dropped)")
-    q_q_recover: tuple[float, ...] = param([5.0, 5.0, 1.0], length=3, lo=0, assumed=True,
+    q_q_recover: tuple[float, ...] = param([5.0, 5.0, 3.0], length=3, lo=0, assumed=True,
                                            doc="NMPC orientation gain in stage 2 (low yaw gain)")
     q_w_post: tuple[float, ...] = param([0.5, 0.5, 0.5], length=3, lo=0, assumed=True,
                                         doc="NMPC body-rate gain after the failure (damping)")
-    pos_gain_scale: float = param(1.0, gt=0, hi=10, assumed=True,
-                                  doc="NMPC position gains (q_r, qN_r) x this after the failure")
+    pos_gain_scale: tuple[float, ...] = param([1.0, 1.0, 1.0], length=3, gt=0, hi=20, assumed=True,
+                                              doc="NMPC position gains (q_r, qN_r) x this (per axis) after the failure")
+    box_cap_healthy: bool = param(False, doc="true: the reduced box is never wider than the healthy one; false: only its yaw-moment and thrust limits are capped (the roll/pitch authority of the five motors is larger than the healthy 4-D box, which is limited by its corners)")
     vel_gain_scale: float = param(1.0, gt=0, hi=10, assumed=True,
                                   doc="NMPC velocity gains (q_v, qN_v) x this after the failure")
     r_u_post: tuple[float, ...] = param([2.0, 2.0, 20.0, 0.02], length=4, lo=0, assumed=True,
@@ -211,8 +212,12 @@ class RecoveryPolicy:
                     if self.p.box == "hover_cut":
                         lo[3], hi[3] = self.healthy_box[0][3], self.healthy_box[1][3]
                     # never wider than the healthy box (its limits may have other reasons)
-                    lo = [max(a, b) for a, b in zip(lo, self.healthy_box[0])]
-                    hi = [min(a, b) for a, b in zip(hi, self.healthy_box[1])]
+                    if self.p.box_cap_healthy:
+                        lo = [max(a, b) for a, b in zip(lo, self.healthy_box[0])]
+                        hi = [min(a, b) for a, b in zip(hi, self.healthy_box[1])]
+                    else:   # yaw moment and thrust never wider than healthy; roll/pitch from V
+                        lo[2:] = [max(a, b) for a, b in zip(lo[2:], self.healthy_box[0][2:])]
+                        hi[2:] = [min(a, b) for a, b in zip(hi[2:], self.healthy_box[1][2:])]
                     self.boxes[stage] = (tuple(lo), tuple(hi))
                     self.box_info[stage] = r[2]
         if math.isnan(self.t_failure):
@@ -250,8 +255,8 @@ class RecoveryPolicy:
         qq = self.p.q_q_stabilise if self.stage == "stabilise" else self.p.q_q_recover
         w = dataclasses.replace(w, q_q=tuple(qq), qN_q=tuple(qq), q_w=tuple(self.p.q_w_post),
                                 qN_w=tuple(self.p.q_w_post), r_u=tuple(self.p.r_u_post),
-                                q_r=tuple(self.p.pos_gain_scale * np.asarray(w.q_r)),
-                                qN_r=tuple(self.p.pos_gain_scale * np.asarray(w.qN_r)),
+                                q_r=tuple(np.asarray(self.p.pos_gain_scale) * np.asarray(w.q_r)),
+                                qN_r=tuple(np.asarray(self.p.pos_gain_scale) * np.asarray(w.qN_r)),
                                 q_v=tuple(self.p.vel_gain_scale * np.asarray(w.q_v)),
                                 qN_v=tuple(self.p.vel_gain_scale * np.asarray(w.qN_v)))
         self.box = self.boxes.get(self.stage, self.healthy_box)
