@@ -1,0 +1,446 @@
+"""Moving-target detection, image-space keypoint tracking and the target EKF (thesis 3.6.2).
+
+State (eq 3.20): x_T = [r_WT, q_WT, v_WT]; constant velocity, constant orientation (eq 3.21-3.23)
+driven by white noise w_rot (world frame, left perturbation, eq 3.22) and w_vel.  Error state
+[δr (3), δα (3), δv (3)] with q_WT = Exp(δα) ⊗ q̄_WT (eq 3.25).  Measurements: pixel locations of
+the pattern keypoints (tag corners), h_t(x_T) = u_D(T_WD⁻¹ T_WT r_t) (eq 3.24), σ = 5 px, each
+keypoint gated by a χ² test (threshold 9).
+
+Acquisition ('search' mode): ``cv2.aruco`` detection of the pattern's AprilTags → corner keypoints
+with known pattern coordinates → planar PnP (IPPE, the solution with the pattern normal closest to
+world up) initialises the filter.  Tracking ('track' mode): for every keypoint predicted inside the
+image, a 20 x 20 template is warped from the pattern texture with the local affine map of the
+predicted pose, binarised, and searched (masked square difference, brute force) in the Otsu-
+binarised 60 x 60 neighbourhood of the prediction; too-high differences and χ²-failing residuals
+are discarded.  If fewer than ``redetect_below`` keypoints survive, the tags are detected again and
+their corners are used instead.  No update for ``lost_timeout_s`` → 'search' (estimate invalid).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from safemav.common import quat
+from safemav.common.params import param, section
+
+from .render import CameraParams, FisheyeCamera, Pattern, PatternParams
+
+
+@dataclass(frozen=True)
+class EkfParams:
+    sigma_rot: list[float] = param([0.02, 0.02, 0.2], length=3, gt=0, hi=10, unit="rad/sqrt(s)",
+                                   doc="orientation random walk w_rot (thesis 3.6.2)")
+    sigma_vel: list[float] = param([0.1, 0.1, 0.1], length=3, gt=0, hi=100, unit="m/s/sqrt(s)",
+                                   doc="velocity random walk w_vel (thesis 3.6.2)")
+    sigma_px: float = param(5.0, gt=0, hi=100, unit="px", doc="keypoint measurement std (thesis: 5 px)")
+    chi2_gate: float = param(9.0, gt=0, hi=1000, doc="per-keypoint chi-square threshold (thesis: 9)")
+    init_sigma_pos: float = param(0.3, gt=0, hi=100, unit="m", assumed=True, doc="initial position std")
+    init_sigma_rot: float = param(0.2, gt=0, hi=4, unit="rad", assumed=True, doc="initial orientation std")
+    init_sigma_vel: float = param(4.0, gt=0, hi=100, unit="m/s", assumed=True,
+                                  doc="initial velocity std (Table 3.1 speeds up to 5.7 m/s)")
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    camera: CameraParams = section(CameraParams)
+    pattern: PatternParams = section(PatternParams)
+    ekf: EkfParams = section(EkfParams)
+    patch_px: int = param(20, lo=6, hi=64, unit="px", doc="template patch side (thesis: 20)")
+    search_px: int = param(60, lo=10, hi=200, unit="px", doc="binarised search neighbourhood (thesis: 60)")
+    max_sqdiff: float = param(0.2, gt=0, hi=1, assumed=True,
+                              doc="reject a match whose mean binary square difference exceeds this")
+    min_keypoints: int = param(4, lo=3, hi=64, assumed=True, doc="fewest accepted keypoints for an update")
+    redetect_below: int = param(8, lo=0, hi=64, assumed=True,
+                                doc="fewer tracked keypoints than this: detect the tags again")
+    lost_timeout_s: float = param(1.0, gt=0, hi=60, unit="s", assumed=True,
+                                  doc="no update for this long: back to search, estimate invalid")
+    max_predict_s: float = param(0.5, gt=0, hi=10, unit="s", assumed=True,
+                                 doc="a frame gap larger than this is predicted in one step but counted")
+    yaw_rate_tau_s: float = param(0.3, gt=0, hi=10, unit="s", assumed=True,
+                                  doc="low-pass time constant of the reported yaw rate")
+    aruco_thresh_win: list[int] = param([5, 15], length=2, lo=3, hi=99, unit="px", assumed=True,
+                                        doc="adaptive threshold window min/max of the tag detector")
+
+    def validate(self):
+        if self.search_px <= self.patch_px:
+            raise ValueError("search_px must be larger than patch_px")
+
+
+@dataclass
+class TargetEstimate:
+    """Target state at time t (W ENU; q_WT Hamilton [x,y,z,w]; P over [δr, δα, δv], 9 x 9)."""
+    valid: bool
+    t: float
+    r_WT: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    v_WT: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    q_WT: np.ndarray = field(default_factory=lambda: quat.IDENTITY.copy())
+    yaw: float = 0.0
+    yaw_rate: float = 0.0
+    P: np.ndarray = field(default_factory=lambda: np.eye(9))
+    n_keypoints: int = 0
+    mode: str = "search"
+    time_since_detection_s: float = math.inf
+    t_last_detection: float = -math.inf
+
+
+def _pose(T_WC=None, r_WC=None, q_WC=None):
+    if T_WC is None:
+        T_WC = np.eye(4)
+        T_WC[:3, :3] = quat.to_matrix(quat.normalize(np.asarray(q_WC, dtype=float)))
+        T_WC[:3, 3] = np.asarray(r_WC, dtype=float)
+    T_WC = np.asarray(T_WC, dtype=float)
+    if T_WC.shape != (4, 4) or not np.all(np.isfinite(T_WC)):
+        raise ValueError("T_WC must be a finite 4x4 matrix")
+    C = T_WC[:3, :3]
+    if np.abs(C.T @ C - np.eye(3)).max() > 1e-3 or np.linalg.det(C) < 0:
+        raise ValueError("T_WC rotation is not orthonormal")
+    return T_WC
+
+
+class TargetEKF:
+    """The target EKF of eq 3.20-3.25 (pure numpy)."""
+
+    def __init__(self, p: EkfParams, cam: FisheyeCamera):
+        self.p, self.cam = p, cam
+        self.r = np.zeros(3)
+        self.q = quat.IDENTITY.copy()
+        self.v = np.zeros(3)
+        self.P = np.eye(9)
+        self.t = -math.inf
+        self.initialised = False
+
+    def reset(self, t, r_WT, q_WT, v_WT=None):
+        p = self.p
+        self.t = float(t)
+        self.r = np.asarray(r_WT, float).copy()
+        self.q = quat.normalize(q_WT)
+        self.v = np.zeros(3) if v_WT is None else np.asarray(v_WT, float).copy()
+        self.P = np.diag([p.init_sigma_pos ** 2] * 3 + [p.init_sigma_rot ** 2] * 3 + [p.init_sigma_vel ** 2] * 3)
+        self.initialised = True
+
+    @staticmethod
+    def propagate(r, q, v, P, dt, p: EkfParams):
+        """Prediction (eq 3.21-3.23) over dt >= 0: returns r, q, v, P."""
+        if dt <= 0:
+            return r, q, v, P
+        F = np.eye(9)
+        F[0:3, 6:9] = dt * np.eye(3)
+        sv2 = np.square(p.sigma_vel)
+        Q = np.zeros((9, 9))
+        Q[0:3, 0:3] = np.diag(sv2 * dt ** 3 / 3)
+        Q[0:3, 6:9] = Q[6:9, 0:3] = np.diag(sv2 * dt ** 2 / 2)
+        Q[6:9, 6:9] = np.diag(sv2 * dt)
+        Q[3:6, 3:6] = np.diag(np.square(p.sigma_rot) * dt)
+        return r + v * dt, q, v, F @ P @ F.T + Q
+
+    def predict(self, t):
+        dt = float(t) - self.t
+        self.r, self.q, self.v, self.P = self.propagate(self.r, self.q, self.v, self.P, dt, self.p)
+        self.t = max(self.t, float(t))
+
+    def h(self, kp_T: np.ndarray, T_WC: np.ndarray):
+        """Predicted pixels (N, 2), in-image flags (N,) and Jacobians (N, 2, 9) of keypoints kp_T (N, 3)."""
+        C_WT = quat.to_matrix(self.q)
+        C_CW = T_WC[:3, :3].T
+        a_W = kp_T @ C_WT.T                      # C_WT r_t
+        p_C = (self.r + a_W - T_WC[:3, 3]) @ C_CW.T
+        u, ok = self.cam.project(p_C)
+        Jp = self.cam.project_jacobian(p_C)       # (N, 2, 3)
+        JC = Jp @ C_CW                           # d u / d p_W
+        H = np.zeros((len(kp_T), 2, 9))
+        H[:, :, 0:3] = JC
+        # δp_W = δα × a_W = -[a_W]x δα
+        sk = np.zeros((len(kp_T), 3, 3))
+        sk[:, 0, 1], sk[:, 0, 2], sk[:, 1, 2] = -a_W[:, 2], a_W[:, 1], -a_W[:, 0]
+        sk[:, 1, 0], sk[:, 2, 0], sk[:, 2, 1] = a_W[:, 2], -a_W[:, 1], a_W[:, 0]
+        H[:, :, 3:6] = -JC @ sk
+        return u, ok, H
+
+    def gate(self, z: np.ndarray, kp_T: np.ndarray, T_WC: np.ndarray):
+        """Per-keypoint χ² statistics d² (N,) of measured pixels z (N, 2) for keypoints kp_T."""
+        u, ok, H = self.h(kp_T, T_WC)
+        y = z - u
+        S = H @ self.P @ H.transpose(0, 2, 1) + self.p.sigma_px ** 2 * np.eye(2)
+        d2 = np.einsum("ni,nij,nj->n", y, np.linalg.inv(S), y)
+        d2[~np.isfinite(d2)] = np.inf
+        return d2, u, H
+
+    def update(self, z: np.ndarray, kp_T: np.ndarray, T_WC: np.ndarray, gate: bool = True) -> np.ndarray:
+        """Batch update with the keypoints that pass the gate; returns the accepted mask (N,)."""
+        z = np.asarray(z, float).reshape(-1, 2)
+        d2, u, H = self.gate(z, kp_T, T_WC)
+        acc = d2 <= self.p.chi2_gate if gate else np.isfinite(d2)
+        if not np.any(acc):
+            return acc
+        Hs = H[acc].reshape(-1, 9)
+        y = (z[acc] - u[acc]).reshape(-1)
+        R = self.p.sigma_px ** 2
+        S = Hs @ self.P @ Hs.T + R * np.eye(len(y))
+        K = np.linalg.solve(S, Hs @ self.P).T
+        dx = K @ y
+        self.r = self.r + dx[0:3]
+        self.q = quat.normalize(quat.multiply(quat.exp(dx[3:6]), self.q))
+        self.v = self.v + dx[6:9]
+        IKH = np.eye(9) - K @ Hs
+        self.P = IKH @ self.P @ IKH.T + R * K @ K.T
+        self.P = 0.5 * (self.P + self.P.T)
+        return acc
+
+
+class TargetTracker:
+    """Detection + image-space tracking + target EKF.  One call per camera frame."""
+
+    def __init__(self, params: TrackerParams | None = None):
+        self.params = p = params or TrackerParams()
+        self.cam = FisheyeCamera(p.camera)
+        self.pattern = Pattern(p.pattern)
+        self.ekf = TargetEKF(p.ekf, self.cam)
+        dp = cv2.aruco.DetectorParameters()
+        dp.adaptiveThreshWinSizeMin, dp.adaptiveThreshWinSizeMax = p.aruco_thresh_win
+        dp.adaptiveThreshWinSizeStep = max(1, p.aruco_thresh_win[1] - p.aruco_thresh_win[0])
+        dp.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        self.detector = cv2.aruco.ArucoDetector(self.pattern.dictionary, dp)
+        self.mode = "search"
+        self.t_last = -math.inf
+        self.t_frame = -math.inf
+        self.n_kp = 0
+        self.yaw_rate = 0.0
+        self._yaw_prev = None
+        self.counters = {"frames": 0, "rejected_input": 0, "acquisitions": 0, "lost": 0,
+                         "redetections": 0, "tracked_keypoints": 0, "gated_out": 0}
+        self.last_measurements: tuple = (np.zeros((0, 2)), np.zeros(0, int))  # (uv, keypoint idx)
+        self._tex_levels = self.pattern.levels
+        self._tex_mask = [np.full(l.shape, 255, np.uint8) for l in self._tex_levels]
+        self._tex_bin = [np.where(l > 127, 255, 0).astype(np.uint8) for l in self._tex_levels]
+
+    # ------------------------------------------------------------------ public
+    def process(self, t: float, image: np.ndarray, T_WC=None, r_WC=None, q_WC=None) -> TargetEstimate:
+        p = self.params
+        try:
+            t = float(t)
+            if not math.isfinite(t) or t < self.t_frame:
+                raise ValueError("stale or invalid stamp")
+            T_WC = _pose(T_WC, r_WC, q_WC)
+            image = np.asarray(image)
+            if image.ndim == 3 and image.shape[2] == 3:
+                image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+            if image.shape != (p.camera.height, p.camera.width) or image.dtype != np.uint8:
+                raise ValueError(f"image must be uint8 {p.camera.height}x{p.camera.width}")
+        except (ValueError, TypeError):
+            self.counters["rejected_input"] += 1
+            return self.predict(t if isinstance(t, float) and math.isfinite(t) else self.t_frame)
+        self.t_frame = t
+        self.counters["frames"] += 1
+        if self.mode == "track":
+            self._track(t, image, T_WC)
+            if t - self.t_last > p.lost_timeout_s:
+                self.mode = "search"
+                self.counters["lost"] += 1
+        if self.mode == "search":
+            self._acquire(t, image, T_WC)
+        self._update_yaw_rate(t)
+        return self.estimate()
+
+    def estimate(self) -> TargetEstimate:
+        e = self.ekf
+        valid = self.mode == "track" and e.initialised
+        return TargetEstimate(valid=valid, t=e.t, r_WT=e.r.copy(), v_WT=e.v.copy(), q_WT=e.q.copy(),
+                              yaw=quat.yaw(e.q), yaw_rate=self.yaw_rate, P=e.P.copy(), n_keypoints=self.n_kp,
+                              mode=self.mode, time_since_detection_s=e.t - self.t_last,
+                              t_last_detection=self.t_last)
+
+    def predict(self, t: float) -> TargetEstimate:
+        """Estimate propagated to t (constant velocity), the filter itself unchanged."""
+        est = self.estimate()
+        e = self.ekf
+        if e.initialised and math.isfinite(t) and t > e.t:
+            r, q, v, P = TargetEKF.propagate(e.r, e.q, e.v, e.P, t - e.t, e.p)
+            yaw = quat.yaw(q) + self.yaw_rate * 0.0
+            est.r_WT, est.P, est.t, est.yaw = r, P, float(t), yaw
+            est.time_since_detection_s = float(t) - self.t_last
+            est.valid = est.valid and (t - self.t_last) <= self.params.lost_timeout_s
+        return est
+
+    # ------------------------------------------------------------------ acquisition
+    def detect(self, image):
+        """AprilTag corners → (uv (N, 2), keypoint indices (N,))."""
+        corners, ids, _ = self.detector.detectMarkers(image)
+        if ids is None or len(ids) == 0:
+            return np.zeros((0, 2)), np.zeros(0, int)
+        uv, idx = [], []
+        tag_ids = list(self.pattern.p.tag_ids)
+        for c, i in zip(corners, np.asarray(ids).ravel()):
+            if int(i) not in tag_ids:
+                continue
+            uv.append(c.reshape(4, 2))
+            idx.extend(tag_ids.index(int(i)) * 4 + np.arange(4))
+        if not uv:
+            return np.zeros((0, 2)), np.zeros(0, int)
+        return np.concatenate(uv).astype(float), np.asarray(idx)
+
+    def _acquire(self, t, image, T_WC):
+        uv, idx = self.detect(image)
+        self.n_kp = 0
+        if len(idx) < 4:
+            return False
+        pose = self._pnp(uv, idx, T_WC)
+        if pose is None:
+            return False
+        r_WT, q_WT = pose
+        self.ekf.reset(t, r_WT, q_WT)
+        acc = self.ekf.update(uv, self.pattern.keypoints_T[idx], T_WC, gate=False)
+        self.mode = "track"
+        self.t_last = t
+        self.n_kp = int(acc.sum())
+        self.counters["acquisitions"] += 1
+        self.last_measurements = (uv, idx)
+        self._yaw_prev = None
+        return True
+
+    def _pnp(self, uv, idx, T_WC):
+        m = self.cam.unproject(uv).astype(np.float64)
+        obj = self.pattern.keypoints_T[idx].astype(np.float64)
+        try:
+            n, rvecs, tvecs, err = cv2.solvePnPGeneric(obj, m.reshape(-1, 1, 2), np.eye(3), None,
+                                                       flags=cv2.SOLVEPNP_IPPE)
+        except cv2.error:
+            return None
+        best = None
+        for rv, tv in zip(rvecs, tvecs):
+            C_CT = cv2.Rodrigues(rv)[0]
+            C_WT = T_WC[:3, :3] @ C_CT
+            r_WT = T_WC[:3, :3] @ tv.ravel() + T_WC[:3, 3]
+            score = -C_WT[2, 2]  # pattern normal closest to world up
+            if best is None or score < best[0]:
+                best = (score, r_WT, quat.from_matrix(C_WT))
+        if best is None or not np.all(np.isfinite(best[1])):
+            return None
+        return best[1], best[2]
+
+    # ------------------------------------------------------------------ tracking
+    def _track(self, t, image, T_WC):
+        p = self.params
+        e = self.ekf
+        e.predict(t)
+        kp = self.pattern.keypoints_T
+        u_pred, ok, _ = e.h(kp, T_WC)
+        half = p.search_px // 2
+        H_img, W_img = image.shape
+        ok &= (u_pred[:, 0] >= half) & (u_pred[:, 0] < W_img - half) & \
+              (u_pred[:, 1] >= half) & (u_pred[:, 1] < H_img - half)
+        uv, idx = [], []
+        if np.any(ok):
+            A = self._local_affine(kp[ok], T_WC)
+            for j, k in enumerate(np.flatnonzero(ok)):
+                m = self._match(image, u_pred[k], A[j], kp[k])
+                if m is not None:
+                    uv.append(m)
+                    idx.append(k)
+        uv = np.asarray(uv, float).reshape(-1, 2)
+        idx = np.asarray(idx, int)
+        acc = np.zeros(0, bool)
+        if len(idx) >= p.min_keypoints:
+            acc = e.update(uv, kp[idx], T_WC)
+            self.counters["gated_out"] += int((~acc).sum())
+        n = int(acc.sum())
+        if n < p.redetect_below:
+            duv, didx = self.detect(image)
+            self.counters["redetections"] += 1
+            if len(didx) >= max(4, n):
+                # large velocity errors right after acquisition: gate against the current estimate
+                acc2 = e.update(duv, kp[didx], T_WC)
+                if int(acc2.sum()) < p.min_keypoints and len(didx) >= 4 and n < p.min_keypoints:
+                    pose = self._pnp(duv, didx, T_WC)
+                    if pose is not None:  # re-initialise the pose, keep the velocity estimate
+                        v, Pv = e.v.copy(), e.P[6:9, 6:9].copy()
+                        e.reset(t, pose[0], pose[1], v)
+                        e.P[6:9, 6:9] = Pv + np.eye(3)
+                        acc2 = e.update(duv, kp[didx], T_WC, gate=False)
+                if int(acc2.sum()) >= p.min_keypoints:
+                    uv, idx, acc, n = duv, didx, acc2, int(acc2.sum())
+        if n >= p.min_keypoints:
+            self.t_last = t
+            self.counters["tracked_keypoints"] += n
+            self.last_measurements = (uv[acc], idx[acc])
+        else:
+            self.last_measurements = (np.zeros((0, 2)), np.zeros(0, int))
+        self.n_kp = n if n >= p.min_keypoints else 0
+
+    def _local_affine(self, kp_T, T_WC):
+        """2x2 d(pixel)/d(pattern x, y) at each keypoint (N, 2, 2)."""
+        e = self.ekf
+        C_WT = quat.to_matrix(e.q)
+        C_CW = T_WC[:3, :3].T
+        p_C = (e.r + kp_T @ C_WT.T - T_WC[:3, 3]) @ C_CW.T
+        Jp = self.cam.project_jacobian(p_C)
+        return Jp @ (C_CW @ C_WT)[:, :2]
+
+    def _match(self, image, u, A, kp_xy):
+        p = self.params
+        ps, half = p.patch_px, p.search_px // 2
+        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+        if abs(det) < 1e-6:
+            return None
+        Ainv = np.array([[A[1, 1], -A[0, 1]], [-A[1, 0], A[0, 0]]]) / det   # pixel -> pattern m
+        # texture level: texels per pixel
+        texel = self.pattern.texel
+        scale = math.sqrt(abs(1.0 / det)) / texel
+        lvl = int(np.clip(math.floor(math.log2(max(scale / 1.5, 1.0))), 0, len(self._tex_levels) - 1))
+        s = 1.0 / (texel * 2 ** lvl)
+        M = np.array([[s, 0.0], [0.0, -s]]) @ Ainv                              # pixel -> texture
+        # keypoint in texture coordinates of this level: exact texel edge -> (col, row)
+        # (keypoint positions are texel edges, i.e. coordinates 'edge - 0.5' in pixel-centre units)
+        c0 = (kp_xy[0] + self.pattern.p.size_m / 2) * s - 0.5
+        r0 = (self.pattern.p.size_m / 2 - kp_xy[1]) * s - 0.5
+        off = np.array([c0, r0]) - M @ np.array([(ps - 1) / 2, (ps - 1) / 2])
+        Mw = np.column_stack([M, off])
+        tmpl = cv2.warpAffine(self._tex_bin[lvl], Mw, (ps, ps), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        mask = cv2.warpAffine(self._tex_mask[lvl], Mw, (ps, ps), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        nm = int(np.count_nonzero(mask))
+        if nm < ps * ps // 4:
+            return None
+        x0, y0 = int(round(u[0])) - half, int(round(u[1])) - half
+        region = image[y0:y0 + 2 * half, x0:x0 + 2 * half]
+        if region.shape != (2 * half, 2 * half):
+            return None
+        _, rb = cv2.threshold(region, 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        _, tb = cv2.threshold(tmpl, 127, 1, cv2.THRESH_BINARY)
+        if nm == ps * ps:
+            res = cv2.matchTemplate(rb, tb, cv2.TM_SQDIFF)
+        else:  # masked SSD of binary images: sum(m t) - 2 corr(I, m t) + corr(I, m)
+            mf = (mask > 0).astype(np.float32)
+            mt = tb.astype(np.float32) * mf
+            rf = rb.astype(np.float32)
+            res = float(mt.sum()) - 2.0 * cv2.matchTemplate(rf, mt, cv2.TM_CCORR) + cv2.matchTemplate(rf, mf, cv2.TM_CCORR)
+        _, _, (mx, my), _ = cv2.minMaxLoc(res)
+        best = float(res[my, mx]) / nm
+        if not math.isfinite(best) or best > p.max_sqdiff:
+            return None
+        dx = dy = 0.0
+        if 0 < mx < res.shape[1] - 1:
+            a, b, c = res[my, mx - 1], res[my, mx], res[my, mx + 1]
+            den = a - 2 * b + c
+            dx = 0.5 * (a - c) / den if den > 0 else 0.0
+        if 0 < my < res.shape[0] - 1:
+            a, b, c = res[my - 1, mx], res[my, mx], res[my + 1, mx]
+            den = a - 2 * b + c
+            dy = 0.5 * (a - c) / den if den > 0 else 0.0
+        return np.array([x0 + mx + dx + (ps - 1) / 2, y0 + my + dy + (ps - 1) / 2])
+
+    def _update_yaw_rate(self, t):
+        if self.mode != "track":
+            self.yaw_rate, self._yaw_prev = 0.0, None
+            return
+        y = quat.yaw(self.ekf.q)
+        if self._yaw_prev is not None:
+            dt = t - self._yaw_prev[0]
+            if dt > 0:
+                rate = ((y - self._yaw_prev[1] + math.pi) % (2 * math.pi) - math.pi) / dt
+                a = 1.0 - math.exp(-dt / self.params.yaw_rate_tau_s)
+                self.yaw_rate += a * (rate - self.yaw_rate)
+        self._yaw_prev = (t, y)
