@@ -140,6 +140,8 @@ class Launcher:
                                      start_new_session=True)
             log.close()
             self.children.append((spec, child))
+        # which processes belong to this run (a user, or a test, can check that none is left)
+        (self.log_dir / "pids.json").write_text(json.dumps({s.name: c.pid for s, c in self.children}))
 
     def dead(self) -> list[tuple[str, int]]:
         return [(s.name, c.returncode) for s, c in self.children if c.poll() is not None]

@@ -183,6 +183,9 @@ def run_scenario(args) -> int:
         plots = []
         print(f"safemav: plotting failed: {e!r}", file=sys.stderr)
     evaluate.print_summary(doc, plots, mcap if mcap.exists() else None, out)
+    if failure == "interrupted":
+        print("safemav: interrupted: everything was shut down; partial results above")
+        return 0
     return 0 if completed and metrics.get("passed", True) else 1
 
 

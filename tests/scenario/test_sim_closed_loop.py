@@ -1,0 +1,67 @@
+"""Closed loop through the whole stack: simulator + PixRacer emulator (MAVLink over UDP) + MAVLink node +
+estimator + fault monitor + mission + NMPC + allocation, as separate processes talking over Fast DDS."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+SAFEMAV = [sys.executable, "-m", "safemav_tools.cli"]
+
+
+def alive(out: Path) -> list[int]:
+    """The run's graph processes (from OUT/logs/pids.json) that still exist."""
+    pids = json.loads((out / "logs" / "pids.json").read_text()).values()
+    left = []
+    for pid in pids:
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"safemav_tools.process" in cmd:
+            left.append(pid)
+    return left
+
+
+def test_hover_through_the_whole_stack(tmp_path):
+    out = tmp_path / "hover"
+    r = subprocess.run(SAFEMAV + ["sim", "hover", "--duration", "14", "--seed", "3", "--no-record", "--quiet",
+                                  "--out", str(out)], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    doc = json.loads((out / "metrics.json").read_text())
+    m = doc["metrics"]
+    assert doc["completed"] and doc["scenario"] == "hover" and doc["seed"] == 3
+    assert all(code == 0 for code in m["process_exit_codes"].values()), m["process_exit_codes"]
+    assert m["mission_states"][:4] == ["Idle", "Arming", "TakeOff", "Hold"]
+    assert m["hover_rmse_m"] < 0.10, m["hover_rmse_m"]
+    assert m["nmpc_ticks"] > 0.8 * 100 * (14 - 3)        # the NMPC ran at 100 Hz once flying
+    assert (out / "position.png").stat().st_size > 10_000
+    assert alive(out) == []                              # nothing left behind
+
+
+def test_sigterm_shuts_everything_down_cleanly(tmp_path):
+    out = tmp_path / "term"
+    p = subprocess.Popen(SAFEMAV + ["sim", "hover", "--duration", "600", "--no-record", "--quiet", "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 120
+        log = out / "logs" / "control.log"
+        while time.monotonic() < deadline and not (log.exists() and "node(s) up" in log.read_text()):
+            time.sleep(0.5)
+        assert log.exists() and "node(s) up" in log.read_text()
+        assert len(alive(out)) == 4
+        time.sleep(3.0)
+        p.send_signal(signal.SIGTERM)
+        text, _ = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, text.decode(errors="replace")[-3000:]
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["metrics"]["failure"] == "interrupted"
+    for name in ("sim", "link", "estimation", "control"):
+        assert "stopped" in (out / "logs" / f"{name}.log").read_text(), name   # each shut down in order
+    assert alive(out) == []

@@ -1,0 +1,83 @@
+"""The launcher: every scenario's graph validates; bad parameters stop it with one line; --set rules."""
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from safemav.common import params as P
+from safemav_tools.launch import LaunchError, load_graph, resolve
+from safemav_tools.scenario import list_scenarios, load_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+SAFEMAV = [sys.executable, "-m", "safemav_tools.cli"]
+
+
+@pytest.mark.parametrize("name", [n for n, _ in list_scenarios()])
+def test_every_scenario_resolves_with_valid_parameters(name):
+    sc = load_scenario(name)
+    graph = load_graph(sc["graph"])
+    procs = resolve(graph, sc.get("params", []), sc.get("set", []), use_sim_time=True)
+    names = [n.name for p in procs for n in p.nodes]
+    assert len(names) == len(set(names)) and names
+    for p in procs:
+        for n in p.nodes:
+            assert n.overrides["use_sim_time"] is True
+
+
+def test_compose_and_isolate_regroup_the_same_nodes():
+    graph = load_graph("sim_nmpc")
+    base = [n.name for p in resolve(graph) for n in p.nodes]
+    comp = resolve(graph, mode="compose")
+    iso = resolve(graph, mode="isolate")
+    assert len(comp) == 1 and [n.name for n in comp[0].nodes] == base
+    assert [p.name for p in iso] == base
+
+
+def test_set_reaches_only_its_node_and_unknown_nodes_are_refused():
+    graph = load_graph("sim_nmpc")
+    procs = resolve(graph, [], ["nmpc.horizon_steps=40"])
+    nodes = {n.name: n for p in procs for n in p.nodes}
+    assert nodes["nmpc"].overrides["horizon_steps"] == 40
+    with pytest.raises(P.ParamError) as e:
+        resolve(graph, [], ["nmcp.horizon_steps=40"])
+    assert "no node named 'nmcp'" in str(e.value)
+
+
+def test_missing_parameter_file_is_a_launch_error():
+    with pytest.raises(LaunchError):
+        resolve(load_graph("sim_nmpc"), ["does/not/exist.yaml"])
+
+
+def test_broken_parameter_file_stops_with_one_line_naming_file_key_value(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("nmpc:\n  ros__parameters:\n    horizon_steps: -5\n")
+    r = subprocess.run(SAFEMAV + ["sim", "hover", "--params", str(bad), "--no-record", "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert str(bad) in lines[0] and "horizon_steps" in lines[0] and "-5" in lines[0] and ">= 2" in lines[0]
+    assert not (tmp_path / "o" / "logs").exists()      # nothing was started
+
+
+def test_wrong_type_and_unknown_key_are_refused(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("mission:\n  ros__parameters:\n    takeoff_altitude_m: high\n")
+    r = subprocess.run(SAFEMAV + ["sim", "hover", "--params", str(bad)], capture_output=True, text=True,
+                       timeout=120, cwd=ROOT)
+    assert r.returncode == 2 and "takeoff_altitude_m = 'high': must be a number" in r.stderr
+    bad.write_text("mission:\n  ros__parameters:\n    takeof_altitude_m: 2.0\n")
+    r = subprocess.run(SAFEMAV + ["sim", "hover", "--params", str(bad)], capture_output=True, text=True,
+                       timeout=120, cwd=ROOT)
+    assert r.returncode == 2 and "takeof_altitude_m" in r.stderr and "not a parameter" in r.stderr
+
+
+def test_unknown_scenario_lists_the_known_ones():
+    r = subprocess.run(SAFEMAV + ["sim", "no-such-scenario"], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2 and "hover" in r.stderr and "showcase" in r.stderr
+
+
+def test_bench_unknown_name_is_refused():
+    r = subprocess.run(SAFEMAV + ["bench", "warp-drive", "--json"], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2 and "nmpc" in r.stderr
