@@ -1,20 +1,27 @@
 """Allocation node: /control/wrench → /motor_commands (signed per-motor thrust), reacting to /motor_health.
 
 A motor declared failed on /motor_health is pinned to 0 N and the configured failure strategy is
-applied (thesis 4.6); the switch is reported on /diagnostics as an event.
+applied (thesis 4.6); the switch is reported on /diagnostics as an event.  With ``recovery.enabled``
+the reconfiguration policy of :mod:`safemav.recovery.policy` runs here as in the NMPC node (same
+parameters, same stage rule on /odometry): stage 1 keeps every motor in its direction (yaw given up
+first), stage 2 applies ``failure_strategy`` with the post-failure weights and direction hysteresis.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
 from safemav_interfaces.msg import MotorCommands, MotorHealth, SolverStats
 
 from safemav.common import topics as T
-from safemav.common.params import param
-from safemav.common.rosnode import OK, QOS_STREAM, WARN, SafemavNode, run_node, stamp_to_s
+from safemav.common.params import param, section
+from safemav.common.rosconv import odometry_to_state
+from safemav.common.rosnode import ERROR, OK, QOS_STREAM, WARN, SafemavNode, finite, run_node, stamp_to_s
+from safemav.recovery.policy import RecoveryParams, RecoveryPolicy, apply_allocation
 
 from .core import AllocationParams, Allocator
 
@@ -23,6 +30,7 @@ from .core import AllocationParams, Allocator
 class AllocationNodeParams(AllocationParams):
     follow_health: bool = param(True, doc="apply failures declared on /motor_health")
     deadline_ms: float = param(1.0, gt=0, hi=100, unit="ms")
+    recovery: RecoveryParams = section(RecoveryParams)
 
 
 class AllocationNode(SafemavNode):
@@ -37,6 +45,13 @@ class AllocationNode(SafemavNode):
         self.create_subscription(MotorHealth, T.MOTOR_HEALTH, self._on_health, QOS_STREAM)
         self.tick = 0
         self.misses = 0
+        p = self.p
+        # the allocation applies only the allocation half of the policy: no NMPC box is needed here
+        rp = dataclasses.replace(p.recovery, strategy=p.failure_strategy, box="healthy")
+        self.recovery = RecoveryPolicy(rp, p.vehicle, None, ((0, 0, 0, 0), (1, 1, 1, 1)), p.weights,
+                                       p.vehicle.propulsion.t_hyst_s)
+        if rp.enabled:
+            self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
 
     def _on_health(self, m: MotorHealth) -> None:
         if not self.p.follow_health:
@@ -44,8 +59,33 @@ class AllocationNode(SafemavNode):
         for i, failed in enumerate(m.failed):
             if failed and not self.core.failed[i]:
                 self.core.set_failed(i, True)
-                self.diag.event(WARN, f"motor {i + 1} failed: allocation strategy {self.core.effective_strategy}")
+                ch = self.recovery.on_failure(i, self.now_s())
+                if ch is not None:
+                    self._apply_recovery(ch[1])
+                self.diag.event(WARN, f"motor {i + 1} failed: allocation strategy {self.core.effective_strategy}"
+                                      f" (recovery stage {self.recovery.stage})")
                 self.diag.set("strategy", self.core.effective_strategy)
+
+    def _apply_recovery(self, cfg) -> None:
+        try:
+            apply_allocation(self.core, cfg)
+        except (ValueError, TypeError) as e:   # keep flying with the plain set_failed configuration
+            self.diag.count("recovery_rejected")
+            self.diag.event(ERROR, f"recovery configuration rejected: {e}")
+            return
+        self.diag.set("recovery_stage", self.recovery.stage)
+
+    def _on_odom(self, m: Odometry) -> None:
+        if self.recovery.stage != "stabilise":
+            return
+        x = odometry_to_state(m)
+        if not finite(x):
+            return
+        ch = self.recovery.update(self.now_s(), x[10:13], x[3:7])
+        if ch is not None:
+            self._apply_recovery(ch[1])
+            self.diag.event(WARN, f"attitude recovered: allocation strategy {self.core.effective_strategy}, "
+                                  f"weights {list(ch[1].weights)}, t_hyst {ch[1].t_hyst_s} s")
 
     def _on_wrench(self, m: WrenchStamped) -> None:
         u = np.array([m.wrench.torque.x, m.wrench.torque.y, m.wrench.torque.z, m.wrench.force.z])

@@ -5,6 +5,11 @@ next 10 ms boundary (no timer phase error, minimal latency; in the lockstep simu
 run repeatable), and the command carries the stamp of the state it was computed from.  A timer
 watches for a missing state.
 
+Motor failure (thesis 4.6, 4.8.2): on the first motor declared failed on /motor_health the node
+applies the reconfiguration policy of :mod:`safemav.recovery.policy` (reduced input box, post-failure
+weights, stage 1 "stabilise" then stage 2 "recover") through the core's setters, and reports each
+stage as a diagnostics event.
+
 Failsafes: solver failure or deadline overrun → the core's shifted previous solution (reported on
 /nmpc/stats and /diagnostics); odometry older than ``state_timeout_s`` → no command is published,
 so the MAVLink node stops streaming and PX4's own failsafe takes over.
@@ -17,13 +22,15 @@ from dataclasses import dataclass
 import numpy as np
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry, Path
-from safemav_interfaces.msg import SolverStats
+from safemav_interfaces.msg import MotorHealth, SolverStats
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from safemav.common import topics as T
-from safemav.common.params import param
+from safemav.common.params import param, section
 from safemav.common.rosconv import odometry_to_state, reference_arrays
 from safemav.common.rosnode import ERROR, OK, QOS_STREAM, WARN, SafemavNode, finite, run_node, stamp_to_s
+
+from safemav.recovery.policy import RecoveryParams, RecoveryPolicy, apply_nmpc
 
 from .core import Nmpc, NmpcReference
 from .params import NmpcParams
@@ -36,6 +43,7 @@ class NmpcNodeParams(NmpcParams):
     path_rate_hz: float = param(10.0, gt=0, hi=100, unit="Hz")
     tick_deadline_ms: float = param(10.0, gt=0, hi=1000, unit="ms",
                                     doc="a solve longer than this is a deadline miss (counted, reported)")
+    recovery: RecoveryParams = section(RecoveryParams)
 
 
 class NmpcNode(SafemavNode):
@@ -55,6 +63,10 @@ class NmpcNode(SafemavNode):
         self.path_pub = self.create_publisher(Path, T.NMPC_PATH, 5)
         self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
         self.create_subscription(MultiDOFJointTrajectory, T.REFERENCE, self._on_ref, QOS_STREAM)
+        self.create_subscription(MotorHealth, T.MOTOR_HEALTH, self._on_health, QOS_STREAM)
+        p = self.p
+        self.recovery = RecoveryPolicy(p.recovery, p.vehicle, p.weights, (p.u_min, p.u_max), (1.0, 1.0, 1.0, 1.0),
+                                       p.vehicle.propulsion.t_hyst_s)
         self.t_next = None
         self.t_last_tick = -1e18
         self.timer = self.create_timer(0.05, self._watchdog)
@@ -96,12 +108,35 @@ class NmpcNode(SafemavNode):
         w[:, 2] = wz
         self.ref = (ts, r, q, v, w, uff)
 
+    def _on_health(self, m: MotorHealth) -> None:
+        for i, failed in enumerate(m.failed):
+            if failed and not self.recovery.failed[i]:
+                ch = self.recovery.on_failure(i, self.now_s())
+                if ch is not None:
+                    self._apply_recovery(ch[0], f"motor {i + 1} failed")
+
+    def _apply_recovery(self, cfg, why: str) -> None:
+        try:
+            apply_nmpc(self.core, cfg)
+        except ValueError as e:            # a bad box from the policy must not kill the node
+            self.diag.count("recovery_rejected")
+            self.diag.event(ERROR, f"{why}: recovery configuration rejected: {e}")
+            return
+        st = self.recovery.stage
+        self.diag.event(WARN, f"{why}: NMPC stage {st}, box {[round(v, 3) for v in cfg.u_min]}.."
+                              f"{[round(v, 3) for v in cfg.u_max]}, q_q {list(cfg.weights.q_q)}")
+        self.diag.set("recovery_stage", st)
+
     def _watchdog(self) -> None:
         if self.x is None or self.now_s() - self.t_x > self.p.state_timeout_s:
             self.diag.count("stale_state_checks")
             self.diag.status(WARN, "no fresh odometry: not commanding")
 
     def _tick(self, stamp, t: float) -> None:
+        if self.recovery.stage == "stabilise":
+            ch = self.recovery.update(self.now_s(), self.x[10:13], self.x[3:7])
+            if ch is not None:
+                self._apply_recovery(ch[0], "attitude recovered")
         if self.ref is None:
             ref = NmpcReference.hover(self.x[0:3], 0.0, self.p)
         else:

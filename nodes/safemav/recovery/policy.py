@@ -118,33 +118,29 @@ def reduced_box(vehicle: Vehicle, failed, strategy: str, mz_nm: float, thrust_n,
         lo[failed_idx] = hi[failed_idx] = 0.0
         pats.append((A, list(zip(lo, hi))))
 
-    def feasible(u3):
+    def ray(d2, tt):
+        """Largest a with (a d2, tt) producible (max over the allowed patterns; each is convex)."""
+        best = -1.0
         for A, b in pats:
-            r = linprog(np.zeros(N_MOTORS), A_eq=A, b_eq=u3, bounds=b, method="highs")
+            Aeq = np.hstack([A, -np.array([[d2[0]], [d2[1]], [0.0]])])
+            r = linprog(np.r_[np.zeros(N_MOTORS), -1.0], A_eq=Aeq, b_eq=[0.0, 0.0, tt], bounds=b + [(0.0, 10.0)],
+                        method="highs")
             if r.status == 0:
-                return True
-        return False
+                best = max(best, float(r.x[-1]))
+        return best
 
     mg = vehicle.hover_thrust_n
     t_lo, t_hi = float(thrust_n[0]), float(thrust_n[1])
-
-    def ok(a):
-        return all(feasible(np.array([sx * a, sy * a, tt])) for sx in (-1, 1) for sy in (-1, 1)
-                   for tt in (t_lo, t_hi))
-
     for _ in range(40):
-        if ok(1e-3):
+        a_max = min(ray((sx, sy), tt) for sx in (-1, 1) for sy in (-1, 1) for tt in (t_lo, t_hi))
+        if a_max > 1e-3:
             break
         t_lo = mg - 0.9 * (mg - t_lo)
         t_hi = mg + 0.9 * (t_hi - mg)
     else:
         return None
-    lo, hi = 1e-3, 5.0
-    while hi - lo > 2e-3:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-    a = margin * lo
-    return [-a, -a, -mz_nm, t_lo], [a, a, mz_nm, t_hi], {"a_max": lo, "thrust": [t_lo, t_hi]}
+    a = margin * a_max
+    return [-a, -a, -mz_nm, t_lo], [a, a, mz_nm, t_hi], {"a_max": a_max, "thrust": [t_lo, t_hi]}
 
 
 def reversible_motors(failed: list[int], strategy: str) -> np.ndarray:
@@ -192,8 +188,16 @@ class RecoveryPolicy:
         self.t_failure = math.nan
         self.t_stage = math.nan
         self.box = self.healthy_box
+        self.boxes: dict = {}
         self.box_info: dict = {}
         self.events: list[tuple[float, str]] = []
+        # boxes for every single failure, computed now (~0.05 s each) and not in a control tick
+        self._box_cache: dict = {}
+        if params.enabled and params.box != "healthy":
+            for i in range(N_MOTORS):
+                f = np.zeros(N_MOTORS, dtype=bool)
+                f[i] = True
+                self._boxes_for(f)
 
     def on_failure(self, i: int, t: float):
         """Motor i (0-based) declared failed at t.  Returns (NmpcConfig, AllocationConfig) or None."""
@@ -201,12 +205,22 @@ class RecoveryPolicy:
         if not self.p.enabled or self.failed[i]:
             return None
         self.failed[i] = True
-        self.boxes = {}
+        self.boxes, self.box_info = self._boxes_for(self.failed)
+        if math.isnan(self.t_failure):
+            self.t_failure = t
+        first_stage = "stabilise" if self.p.stabilise_max_s > 0 else "recover"
+        return self._enter(first_stage, t)
+
+    def _boxes_for(self, failed: np.ndarray):
+        key = tuple(bool(x) for x in failed)
+        if key in self._box_cache:
+            return self._box_cache[key]
+        boxes, info = {}, {}
         if self.p.box != "healthy":
             mg = self.vehicle.hover_thrust_n
             tr = self.p.box_thrust_n if self.p.box == "admissible" else (mg - 1e-3, mg + 1e-3)
             for stage, strat in (("stabilise", "drop_yaw"), ("recover", self.p.strategy)):
-                r = reduced_box(self.vehicle, self.failed, strat, self.p.box_mz_nm, tr, self.p.box_margin)
+                r = reduced_box(self.vehicle, failed, strat, self.p.box_mz_nm, tr, self.p.box_margin)
                 if r is not None:
                     lo, hi = list(r[0]), list(r[1])
                     if self.p.box == "hover_cut":
@@ -218,12 +232,10 @@ class RecoveryPolicy:
                     else:   # yaw moment and thrust never wider than healthy; roll/pitch from V
                         lo[2:] = [max(a, b) for a, b in zip(lo[2:], self.healthy_box[0][2:])]
                         hi[2:] = [min(a, b) for a, b in zip(hi[2:], self.healthy_box[1][2:])]
-                    self.boxes[stage] = (tuple(lo), tuple(hi))
-                    self.box_info[stage] = r[2]
-        if math.isnan(self.t_failure):
-            self.t_failure = t
-        first_stage = "stabilise" if self.p.stabilise_max_s > 0 else "recover"
-        return self._enter(first_stage, t)
+                    boxes[stage] = (tuple(lo), tuple(hi))
+                    info[stage] = r[2]
+        self._box_cache[key] = (boxes, info)
+        return boxes, info
 
     def update(self, t: float, w_B, q_WB):
         """Stage transition check (state: body rate, attitude quaternion xyzw)."""
@@ -248,8 +260,10 @@ class RecoveryPolicy:
         self.events.append((t, stage))
         return self.nmpc_config(), self.allocation_config()
 
-    def nmpc_config(self) -> NmpcConfig:
+    def nmpc_config(self) -> NmpcConfig | None:
         w = self.healthy_weights
+        if w is None:                      # a user that only applies the allocation half
+            return None
         if self.stage == "healthy":
             return NmpcConfig(self.healthy_box[0], self.healthy_box[1], w)
         qq = self.p.q_q_stabilise if self.stage == "stabilise" else self.p.q_q_recover

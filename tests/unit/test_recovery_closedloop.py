@@ -1,0 +1,39 @@
+"""Motor-failure recovery in the pure closed loop (real plant, NMPC, allocation, health EKF):
+issue 7 goals — recovered (within 0.2 m and 15 deg), altitude loss <= 0.3 m."""
+import pytest
+
+from safemav.recovery.harness import Case, Setup, run
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return Setup()
+
+
+def test_motor1_hover_recovers(setup):
+    r = run(setup, Case(motor=0, scenario="hover", seed=0, imu_noise=True))
+    assert r.detected and not r.wrong_motor and r.detect_delay_s < 0.2
+    assert not r.crashed
+    assert r.recovered, r.row()
+    assert r.alt_loss_m <= 0.3
+    assert r.final_pos_err_m < 0.05 and r.final_yaw_err_deg < 10.0
+    assert [s for _, s in r.stages] == ["stabilise", "recover"]
+    assert r.reversals <= 3                       # the opposite motor does not chatter
+
+
+def test_motor3_square_recovers(setup):
+    # thesis Fig 4.18: motor 3 switched off while flying the 2 m square at 1 m/s
+    r = run(setup, Case(motor=2, scenario="square", seed=1, imu_noise=True))
+    assert r.detected and not r.wrong_motor
+    assert r.recovered, r.row()
+    assert r.alt_loss_m <= 0.3
+    assert r.rmse_post_m < 0.15
+
+
+def test_without_policy_the_vehicle_is_lost(setup):
+    # the behaviour before the policy (only set_failed in the allocation): the test above could fail
+    from safemav.common import params as P
+    from safemav.recovery.policy import RecoveryParams
+    off = P.build(RecoveryParams, {"enabled": (False, "test")})
+    r = run(setup, Case(motor=0, scenario="hover", seed=0, imu_noise=True, duration_s=4.0), off)
+    assert not r.recovered and r.alt_loss_m > 0.3
