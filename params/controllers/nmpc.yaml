@@ -19,3 +19,11 @@ nmpc:
       # ground; penalising roll/pitch rates keeps the yaw step a yaw rotation (safemav sim step).
       q_w: [2.0, 2.0, 0.2]
       qN_w: [2.0, 2.0, 0.2]
+    # Motor failure (thesis 4.6, 4.8.2; safemav.recovery.policy, all values there are ASSUMED and
+    # tuned in `python -m safemav.recovery.campaign`): stage 1 "stabilise" (no reversal, yaw dropped,
+    # roll/pitch box of the five motors) until the roll/pitch rates and tilt are small, then stage 2
+    # "recover" (the opposite motor may reverse, low yaw gain).  Keep strategy = allocation's
+    # failure_strategy.
+    recovery:
+      enabled: true
+      strategy: reverse_opposite

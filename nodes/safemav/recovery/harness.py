@@ -95,7 +95,14 @@ class Setup:
         self.apar = P.load(AllocationNodeParams, files, "allocation",
                            [s for s in sets if s.startswith("allocation.")])
         self.fpar = P.load(FaultParams, files, "fault", [s for s in sets if s.startswith("fault.")])
-        self.recovery = recovery or getattr(self.npar, "recovery", None) or P.build(RecoveryParams, {})
+        if recovery is None:
+            # the NMPC half from the NMPC node's parameters, the allocation half from the allocation node's
+            recovery = getattr(self.npar, "recovery", None) or P.build(RecoveryParams, {})
+            ar = getattr(self.apar, "recovery", None)
+            if ar is not None:
+                recovery = dataclasses.replace(recovery, alloc_weights_post=ar.alloc_weights_post,
+                                               t_hyst_post_s=ar.t_hyst_post_s)
+        self.recovery = recovery
         self.nmpc = Nmpc(self.npar)
         self._alloc_cache: dict = {}
         self._ekf = None
