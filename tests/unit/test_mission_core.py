@@ -113,3 +113,23 @@ def test_waypoints_outside_geofence_are_a_parameter_error():
     with pytest.raises(P.ParamError) as e:
         P.build(MissionParams, {"waypoints": ([0, 0, 2, 0, 50, 0, 2, 0], "mission.yaml")})
     assert "geofence" in str(e.value) and "mission.yaml" in str(e.value)
+
+
+def test_preflight_refuses_to_arm_with_a_reason_and_starts_once_it_passes():
+    p = P.build(MissionParams, {})
+    m = Mission(p)
+    v = VehicleView(np.zeros(3), np.zeros(3), 0.0, armed=False, offboard=False, imu_rate_hz=120.0,
+                    battery_v=13.1, pos_std_m=0.3, state_age_s=0.01)
+    for k in range(60):
+        out = m.update(k * 0.05, v)
+    assert m.state == IDLE and out.request_arm is None
+    assert "IMU rate 120 Hz < 350 Hz" in out.reason and "battery 13.10 V" in out.reason
+    assert "estimator not converged" in out.reason
+    v.imu_rate_hz, v.battery_v, v.pos_std_m = 400.0, 16.2, 0.01
+    out = m.update(3.1, v)
+    assert m.state == ARMING and out.request_arm is True
+    v2 = VehicleView(np.zeros(3), np.zeros(3), 0.0, armed=False, offboard=False, connected=False,
+                     imu_rate_hz=float("nan"), battery_v=float("nan"), state_age_s=float("inf"))
+    from safemav.mission.core import preflight
+    why = preflight(p, v2)
+    assert any("heartbeat" in w for w in why) and any("battery" in w for w in why) and any("state" in w for w in why)

@@ -244,8 +244,17 @@ def plot_axis_box(series, sc: dict, out: Path) -> list[Path]:
 
 def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
     gt = series["gt"]
+    estimated = False
+    if len(gt) == 0 and len(series.get("odom", ())) > 1 and series["odom"].shape[1] >= 8:
+        # a real flight has no ground truth: evaluate on the estimate (said so in the metrics)
+        od = series["odom"]
+        gt = np.concatenate([od[:, :8], np.zeros((len(od), 3))], axis=1)
+        series = dict(series, gt=gt)
+        estimated = True
     sim_t = float(gt[-1, 0] - gt[0, 0]) if len(gt) > 1 else 0.0
     m = {"simulated_s": sim_t, "wall_s": float(wall_s), "real_time_factor": sim_t / wall_s if wall_s > 0 else 0.0}
+    if estimated:
+        m["evaluated_on"] = "state estimate (no ground truth)"
     settle = float(sc.get("evaluate_after_s", 0.0))
     m.update(tracking(series, t0=settle))
     m.update(solver(series, "nmpc"))

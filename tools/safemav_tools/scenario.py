@@ -70,11 +70,12 @@ def run_scenario(args) -> int:
         print(f"safemav: known scenarios: {known}", file=sys.stderr)
         return 2
     name = sc["_name"]
-    duration = float(args.duration if args.duration is not None else sc["duration_s"])
+    real = args.mavlink is not None
+    # a real flight runs until the mission lands or the operator stops it (Ctrl-C), unless --duration
+    duration = float(args.duration if args.duration is not None else (float("inf") if real else sc["duration_s"]))
     out = Path(args.out) if args.out else ROOT / "runs" / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
     out.mkdir(parents=True, exist_ok=True)
-    real = args.mavlink is not None
-    sets = list(sc.get("set", [])) + list(args.sets)
+    sets = [x for x in sc.get("set", []) if not (real and x.startswith("sim."))] + list(args.sets)
     graph_name = sc.get("real_graph", "real") if real else sc["graph"]
     extra_files = list(sc.get("params", [])) + list(args.params)
     try:
@@ -83,7 +84,7 @@ def run_scenario(args) -> int:
         auto = []
         if "sim" in node_names:
             auto += [f"sim.seed={args.seed}", f"sim.lockstep={'false' if args.realtime else 'true'}"]
-        if "recorder" in node_names:
+        if "recorder" in node_names and not args.no_record:
             auto += [f"recorder.path={out / 'flight.mcap'}"]
         if real and "mavlink" in node_names:
             auto += [f"mavlink.url={args.mavlink}"]
@@ -110,7 +111,11 @@ def run_scenario(args) -> int:
     from .supervisor import Supervisor
     launcher = Launcher(procs, env=env, log_dir=out / "logs")
     sup = Supervisor(use_sim_time=not real, domain_id=int(env["ROS_DOMAIN_ID"]))
-    print(f"safemav: scenario {name} (seed {args.seed}, {duration:g} s simulated) → {out}")
+    if real:
+        print(f"safemav: flying {name} on the real vehicle via {args.mavlink} → {out} (Ctrl-C lands nothing: "
+              "use the ground station's land/abort; Ctrl-C stops the graph and PX4's failsafe takes over)")
+    else:
+        print(f"safemav: scenario {name} (seed {args.seed}, {duration:g} s simulated) → {out}")
     for p in procs:
         print(f"  process {p.name:<10} {', '.join(n.name for n in p.nodes)}")
     t_wall0 = time.monotonic()
@@ -121,7 +126,7 @@ def run_scenario(args) -> int:
     failure = None
     try:
         launcher.start()
-        wall_limit = float(sc.get("wall_limit_s", 60 + 30 * duration))
+        wall_limit = float(sc.get("wall_limit_s", 60 + 30 * duration)) if not real else float("inf")
         end_state = sc.get("end_state")
         last_print = 0.0
         while True:
@@ -135,7 +140,7 @@ def run_scenario(args) -> int:
             if interrupted.is_set():
                 failure = "interrupted"
                 break
-            t = sup.sim_time()
+            t = sup.sim_time() if not real else time.monotonic() - t_wall0
             if t >= duration:
                 break
             if end_state and sup.mission_state == end_state and sup.time_in_state() >= float(sc.get("end_hold_s", 2.0)):
@@ -144,6 +149,8 @@ def run_scenario(args) -> int:
             if w > wall_limit:
                 failure = f"wall-clock limit {wall_limit:.0f} s reached at t = {t:.1f} s"
                 break
+            if real:
+                sup.t_clock = t                     # progress in wall time: there is no /clock
             if not args.quiet and w - last_print > 1.0:
                 last_print = w
                 sys.stdout.write("\r" + sup.progress_line(duration, w) + " " * 4)
@@ -186,6 +193,8 @@ def run_scenario(args) -> int:
     if failure == "interrupted":
         print("safemav: interrupted: everything was shut down; partial results above")
         return 0
+    if real:                                # scenario requirements are simulation acceptance criteria
+        return 0 if completed else 1
     return 0 if completed and metrics.get("passed", True) else 1
 
 

@@ -67,6 +67,12 @@ class MissionParams:
     path_settle_s: float = param(5.0, lo=0, hi=600, unit="s", doc="path: hover at the start point first")
     geofence_min_m: tuple[float, ...] = param([-20.0, -20.0, -0.5], length=3)
     geofence_max_m: tuple[float, ...] = param([20.0, 20.0, 30.0], length=3)
+    preflight_min_imu_hz: float = param(350.0, lo=0, hi=2000, unit="Hz", doc="refuse to arm below this IMU rate")
+    preflight_min_battery_v: float = param(14.0, lo=0, hi=60, unit="V", assumed=True,
+                                           doc="refuse to arm below this battery voltage (4S: 3.5 V/cell)")
+    preflight_max_pos_std_m: float = param(0.05, gt=0, hi=10, unit="m",
+                                           doc="refuse to arm while the estimator's position std is above this")
+    preflight_max_state_age_s: float = param(0.2, gt=0, hi=10, unit="s", doc="odometry older than this: not converged")
     horizon_s: float = param(2.5, gt=0, hi=20, unit="s", doc="length of the published reference")
     sample_dt_s: float = param(0.05, gt=0, hi=1, unit="s", doc="spacing of the published reference points")
     rate_hz: float = param(20.0, gt=0, hi=200, unit="Hz")
@@ -110,6 +116,30 @@ class VehicleView:
     armed: bool
     offboard: bool
     connected: bool = True
+    imu_rate_hz: float | None = None       # None: not checked; NaN: no reading (refuse)
+    battery_v: float | None = None
+    pos_std_m: float = 0.0
+    state_age_s: float = 0.0
+
+
+def preflight(p: "MissionParams", v: VehicleView) -> list[str]:
+    """Reasons not to arm (empty: go).  Parameters are valid by construction (validated at start-up)."""
+    why = []
+    if not v.connected:
+        why.append("no flight-controller heartbeat")
+    if v.imu_rate_hz is not None and not (v.imu_rate_hz >= p.preflight_min_imu_hz):
+        why.append(f"IMU rate {v.imu_rate_hz:.0f} Hz < {p.preflight_min_imu_hz:.0f} Hz")
+    if v.battery_v is None:
+        pass
+    elif not math.isfinite(v.battery_v):
+        why.append("no battery reading")
+    elif v.battery_v < p.preflight_min_battery_v:
+        why.append(f"battery {v.battery_v:.2f} V < {p.preflight_min_battery_v:.2f} V")
+    if not (v.state_age_s <= p.preflight_max_state_age_s):
+        why.append(f"no fresh state estimate (age {v.state_age_s:.2f} s)")
+    elif not (v.pos_std_m <= p.preflight_max_pos_std_m):
+        why.append(f"estimator not converged (position std {v.pos_std_m:.3f} m > {p.preflight_max_pos_std_m} m)")
+    return why
 
 
 @dataclass
@@ -139,6 +169,7 @@ class MissionOutput:
 class Mission:
     def __init__(self, p: MissionParams):
         self.p = p
+        self._view = None
         self.state = IDLE
         self.previous = IDLE
         self.reason = "waiting for the vehicle"
@@ -166,6 +197,12 @@ class Mission:
         if mode == "start":
             if self.state not in (IDLE, LANDED):
                 return False, f"cannot start in state {self.state}"
+            view = view if view is not None else self._view
+            if view is not None:
+                why = preflight(self.p, view)
+                if why:
+                    self.reason = "pre-flight checks failed: " + "; ".join(why)
+                    return False, self.reason
             self._started = True
             self._go(t, ARMING, "start commanded")
             self._arm_request = True
@@ -210,15 +247,17 @@ class Mission:
     # ------------------------------------------------------------------ tick
     def update(self, t: float, view: VehicleView) -> MissionOutput:
         p = self.p
+        self._view = view
         self._changed = False
         self._arm_request = None if self.state != ARMING else self._arm_request
         if self._t_first is None:
             self._t_first = t
         if self.state == IDLE:
             if view.connected and p.auto_start and not self._auto_done and t - self._t_first >= p.start_delay_s:
-                self._auto_done = True          # auto-start once; after a failed start the operator decides
-                self.command(t, "start")
-            elif view.connected and not self._auto_done:
+                ok, _ = self.command(t, "start")
+                # auto-start once it passed the pre-flight checks; after a failed start the operator decides
+                self._auto_done = ok
+            elif view.connected and not self._auto_done and not self.reason.startswith("pre-flight"):
                 self.reason = "ready" if not p.auto_start else f"starting in {p.start_delay_s - (t - self._t_first):.1f} s"
             self.traj = Trajectory.hold(t, view.r_WB, view.yaw)
         elif self.state == ARMING:

@@ -7,6 +7,7 @@ import numpy as np
 from geometry_msgs.msg import Transform, Twist
 from nav_msgs.msg import Odometry
 from safemav_interfaces.msg import FcuState, MissionState
+from sensor_msgs.msg import BatteryState
 from safemav_interfaces.srv import Arm, SetMissionMode
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
@@ -14,7 +15,7 @@ from safemav.common import quat, topics as T
 from safemav.common.rosnode import QOS_LATCHED, QOS_STREAM, SafemavNode, finite, run_node
 from rclpy.duration import Duration
 
-from .core import Mission, MissionParams, VehicleView
+from .core import Mission, MissionParams, VehicleView, preflight
 
 
 def reference_msg(ref, stamp, frame: str = T.WORLD_FRAME) -> MultiDOFJointTrajectory:
@@ -51,6 +52,11 @@ class MissionNode(SafemavNode):
         self.state_pub = self.create_publisher(MissionState, T.MISSION_STATE, QOS_LATCHED)
         self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
         self.create_subscription(FcuState, T.FCU_STATE, self._on_fcu, QOS_LATCHED)
+        self.create_subscription(BatteryState, T.BATTERY, self._on_battery, 10)
+        self.battery_v = float("nan")
+        self.t_odom = None
+        self.pos_std = float("inf")
+        self._last_reason = ""
         self.create_service(SetMissionMode, T.SRV_MISSION, self._on_command)
         self.arm_client = self.create_client(Arm, T.SRV_ARM)
         self._arm_future = None
@@ -67,21 +73,31 @@ class MissionNode(SafemavNode):
         # twist of nav_msgs/Odometry is in the child frame (body); the mission wants v in W
         v_W = quat.rotate(qq, vv) if np.linalg.norm(qq) > 0.5 else vv
         self.view = (r, v_W, quat.yaw(qq))
+        self.t_odom = self.now_s()
+        c = m.pose.covariance
+        var = max(c[0], c[7], c[14])
+        self.pos_std = float(np.sqrt(var)) if np.isfinite(var) and var >= 0 else float("inf")
 
     def _on_fcu(self, m: FcuState) -> None:
         self.fcu = m
+
+    def _on_battery(self, m: BatteryState) -> None:
+        if np.isfinite(m.voltage) and m.voltage > 0:
+            self.battery_v = float(m.voltage)
 
     def _vehicle(self) -> VehicleView | None:
         if self.view is None:
             return None
         r, v, yaw = self.view
         return VehicleView(r, v, yaw, armed=self.fcu.armed, offboard=self.fcu.mode == "OFFBOARD",
-                           connected=self.fcu.connected)
+                           connected=self.fcu.connected, imu_rate_hz=float(self.fcu.imu_rate_hz),
+                           battery_v=self.battery_v, pos_std_m=self.pos_std,
+                           state_age_s=self.now_s() - self.t_odom if self.t_odom is not None else float("inf"))
 
     def _on_command(self, req, resp):
         t = self.now_s()
         goal = np.array(req.goal, dtype=float)
-        ok, msg = self.core.command(t, req.mode, goal if req.mode.lower() == "goto" else None)
+        ok, msg = self.core.command(t, req.mode, goal if req.mode.lower() == "goto" else None, view=self._vehicle())
         resp.success, resp.message, resp.state = ok, msg, self.core.state
         self.diag.event(0 if ok else 1, f"command {req.mode}: {msg}")
         return resp
@@ -89,7 +105,20 @@ class MissionNode(SafemavNode):
     def _tick(self) -> None:
         vv = self._vehicle()
         if vv is None:
-            self.diag.status(1, "waiting for odometry")
+            # no state estimate at all: nothing to fly, but say why (the pre-flight view of it)
+            view = VehicleView(np.zeros(3), np.zeros(3), 0.0, armed=self.fcu.armed, offboard=False,
+                               connected=self.fcu.connected, imu_rate_hz=float(self.fcu.imu_rate_hz),
+                               battery_v=self.battery_v, state_age_s=float("inf"))
+            reason = "pre-flight checks failed: " + "; ".join(preflight(self.p, view))
+            if reason != self._last_reason and self.fcu.connected:
+                self.diag.event(1, f"refusing to arm: {reason}")
+                self._last_reason = reason
+            self._n += 1
+            if self._n % max(1, int(self.p.rate_hz / 2)) == 0:
+                m = MissionState(mission=self.p.mission, state="Idle", previous_state="Idle", reason=reason)
+                m.header.stamp = self.get_clock().now().to_msg()
+                self.state_pub.publish(m)
+            self.diag.status(1, "waiting for a state estimate")
             return
         t = self.now_s()
         out = self.core.update(t, vv)
@@ -105,6 +134,9 @@ class MissionNode(SafemavNode):
             self.state_pub.publish(m)
         if out.changed:
             self.diag.event(0, f"{out.previous} -> {out.state}: {out.reason}")
+        elif out.reason != self._last_reason and out.reason.startswith("pre-flight"):
+            self.diag.event(1, f"refusing to arm: {out.reason}")
+        self._last_reason = out.reason
         self.diag.status(0, out.state)
         self._handle_arm(out.request_arm)
 
