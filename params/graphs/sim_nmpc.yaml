@@ -17,3 +17,6 @@ processes:
       - {name: nmpc, class: "safemav.nmpc.node:NmpcNode"}
       - {name: allocation, class: "safemav.allocation.node:AllocationNode"}
       - {name: mission, class: "safemav.mission.node:MissionNode"}
+  - name: record
+    nodes:
+      - {name: recorder, class: "safemav.record.node:RecorderNode"}
