@@ -33,14 +33,17 @@ from .render import CameraParams, FisheyeCamera, Pattern, PatternParams
 class EkfParams:
     sigma_rot: list[float] = param([0.02, 0.02, 0.2], length=3, gt=0, hi=10, unit="rad/sqrt(s)",
                                    doc="orientation random walk w_rot (thesis 3.6.2)")
-    sigma_vel: list[float] = param([0.1, 0.1, 0.1], length=3, gt=0, hi=100, unit="m/s/sqrt(s)",
-                                   doc="velocity random walk w_vel (thesis 3.6.2)")
+    sigma_vel: list[float] = param([1.0, 1.0, 0.1], length=3, gt=0, hi=100, unit="m/s/sqrt(s)", assumed=True,
+                                   doc="velocity random walk w_vel; thesis 3.6.2: 0.1 on all axes (a target"
+                                       " pulled by a rope), raised in x/y for the figure-eight's turns"
+                                       " (v^2/R up to 1.6 m/s^2): with 0.1 the velocity lags by 0.4 m/s"
+                                       " and the tracker loses the pattern at 5.7 m/s")
     sigma_px: float = param(5.0, gt=0, hi=100, unit="px", doc="keypoint measurement std (thesis: 5 px)")
     chi2_gate: float = param(9.0, gt=0, hi=1000, doc="per-keypoint chi-square threshold (thesis: 9)")
     init_sigma_pos: float = param(0.3, gt=0, hi=100, unit="m", assumed=True, doc="initial position std")
     init_sigma_rot: float = param(0.2, gt=0, hi=4, unit="rad", assumed=True, doc="initial orientation std")
-    init_sigma_vel: float = param(4.0, gt=0, hi=100, unit="m/s", assumed=True,
-                                  doc="initial velocity std (Table 3.1 speeds up to 5.7 m/s)")
+    init_sigma_vel: list[float] = param([4.0, 4.0, 0.5], length=3, gt=0, hi=100, unit="m/s", assumed=True,
+                                        doc="initial velocity std (Table 3.1 speeds up to 5.7 m/s; level ground)")
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,11 @@ class TrackerParams:
     min_keypoints: int = param(4, lo=3, hi=64, assumed=True, doc="fewest accepted keypoints for an update")
     redetect_below: int = param(8, lo=0, hi=64, assumed=True,
                                 doc="fewer tracked keypoints than this: detect the tags again")
+    redetect_every: int = param(10, lo=1, hi=10000, assumed=True,
+                                doc="detect the tags at least every this many frames while tracking"
+                                    " (checks the lock: the pattern's four tags look alike locally)")
+    keep_velocity_s: float = param(0.25, lo=0, hi=10, unit="s", assumed=True,
+                                   doc="a re-initialisation keeps the velocity if the last update is this recent")
     lost_timeout_s: float = param(1.0, gt=0, hi=60, unit="s", assumed=True,
                                   doc="no update for this long: back to search, estimate invalid")
     max_predict_s: float = param(0.5, gt=0, hi=10, unit="s", assumed=True,
@@ -118,7 +126,7 @@ class TargetEKF:
         self.r = np.asarray(r_WT, float).copy()
         self.q = quat.normalize(q_WT)
         self.v = np.zeros(3) if v_WT is None else np.asarray(v_WT, float).copy()
-        self.P = np.diag([p.init_sigma_pos ** 2] * 3 + [p.init_sigma_rot ** 2] * 3 + [p.init_sigma_vel ** 2] * 3)
+        self.P = np.diag([p.init_sigma_pos ** 2] * 3 + [p.init_sigma_rot ** 2] * 3 + list(np.square(p.init_sigma_vel)))
         self.initialised = True
 
     @staticmethod
@@ -210,7 +218,9 @@ class TargetTracker:
         self.yaw_rate = 0.0
         self._yaw_prev = None
         self.counters = {"frames": 0, "rejected_input": 0, "acquisitions": 0, "lost": 0,
-                         "redetections": 0, "tracked_keypoints": 0, "gated_out": 0}
+                         "redetections": 0, "reinitialisations": 0, "tracked_keypoints": 0,
+                         "gated_out": 0}
+        self._frames_since_det = 0
         self.last_measurements: tuple = (np.zeros((0, 2)), np.zeros(0, int))  # (uv, keypoint idx)
         self._tex_levels = self.pattern.levels
         self._tex_mask = [np.full(l.shape, 255, np.uint8) for l in self._tex_levels]
@@ -294,6 +304,7 @@ class TargetTracker:
         acc = self.ekf.update(uv, self.pattern.keypoints_T[idx], T_WC, gate=False)
         self.mode = "track"
         self.t_last = t
+        self._frames_since_det = 0
         self.n_kp = int(acc.sum())
         self.counters["acquisitions"] += 1
         self.last_measurements = (uv, idx)
@@ -326,7 +337,53 @@ class TargetTracker:
         e = self.ekf
         e.predict(t)
         kp = self.pattern.keypoints_T
-        u_pred, ok, _ = e.h(kp, T_WC)
+        uv, idx = self._patch_measurements(image, T_WC)
+        self._frames_since_det += 1
+        if len(idx) < p.redetect_below or self._frames_since_det >= p.redetect_every:
+            self._frames_since_det = 0
+            self.counters["redetections"] += 1
+            duv, didx = self.detect(image)
+            if len(didx) >= 4:
+                d2, _, _ = e.gate(duv, kp[didx], T_WC)
+                if np.mean(d2 <= p.ekf.chi2_gate) < 0.5:
+                    # the detected tags disagree with the estimate (lost lock, aliasing onto the
+                    # neighbouring tag): re-initialise the pose; keep the velocity only if recent
+                    pose = self._pnp(duv, didx, T_WC)
+                    if pose is not None:
+                        recent = t - self.t_last <= p.keep_velocity_s
+                        v, Pv = e.v.copy(), e.P[6:9, 6:9].copy()
+                        e.reset(t, pose[0], pose[1], v if recent else None)
+                        if recent:
+                            e.P[6:9, 6:9] = Pv + 0.25 * np.eye(3)
+                        self.counters["reinitialisations"] += 1
+                        uv, idx = duv, didx
+                        acc = e.update(uv, kp[idx], T_WC, gate=False)
+                        return self._finish(t, uv, idx, acc)
+                # detected corners are more precise: they replace the patches of the same keypoints
+                keep = ~np.isin(idx, didx)
+                uv, idx = np.concatenate([duv, uv[keep]]), np.concatenate([didx, idx[keep]])
+        acc = np.zeros(len(idx), bool)
+        if len(idx) >= p.min_keypoints:
+            acc = e.update(uv, kp[idx], T_WC)
+            self.counters["gated_out"] += int((~acc).sum())
+        return self._finish(t, uv, idx, acc)
+
+    def _finish(self, t, uv, idx, acc):
+        n = int(acc.sum())
+        if n >= self.params.min_keypoints:
+            self.t_last = t
+            self.counters["tracked_keypoints"] += n
+            self.last_measurements = (uv[acc], idx[acc])
+            self.n_kp = n
+        else:
+            self.last_measurements = (np.zeros((0, 2)), np.zeros(0, int))
+            self.n_kp = 0
+
+    def _patch_measurements(self, image, T_WC):
+        """Template-matched pixel positions (N, 2) of the keypoints predicted in the image, indices (N,)."""
+        p = self.params
+        kp = self.pattern.keypoints_T
+        u_pred, ok, _ = self.ekf.h(kp, T_WC)
         half = p.search_px // 2
         H_img, W_img = image.shape
         ok &= (u_pred[:, 0] >= half) & (u_pred[:, 0] < W_img - half) & \
@@ -339,35 +396,7 @@ class TargetTracker:
                 if m is not None:
                     uv.append(m)
                     idx.append(k)
-        uv = np.asarray(uv, float).reshape(-1, 2)
-        idx = np.asarray(idx, int)
-        acc = np.zeros(0, bool)
-        if len(idx) >= p.min_keypoints:
-            acc = e.update(uv, kp[idx], T_WC)
-            self.counters["gated_out"] += int((~acc).sum())
-        n = int(acc.sum())
-        if n < p.redetect_below:
-            duv, didx = self.detect(image)
-            self.counters["redetections"] += 1
-            if len(didx) >= max(4, n):
-                # large velocity errors right after acquisition: gate against the current estimate
-                acc2 = e.update(duv, kp[didx], T_WC)
-                if int(acc2.sum()) < p.min_keypoints and len(didx) >= 4 and n < p.min_keypoints:
-                    pose = self._pnp(duv, didx, T_WC)
-                    if pose is not None:  # re-initialise the pose, keep the velocity estimate
-                        v, Pv = e.v.copy(), e.P[6:9, 6:9].copy()
-                        e.reset(t, pose[0], pose[1], v)
-                        e.P[6:9, 6:9] = Pv + np.eye(3)
-                        acc2 = e.update(duv, kp[didx], T_WC, gate=False)
-                if int(acc2.sum()) >= p.min_keypoints:
-                    uv, idx, acc, n = duv, didx, acc2, int(acc2.sum())
-        if n >= p.min_keypoints:
-            self.t_last = t
-            self.counters["tracked_keypoints"] += n
-            self.last_measurements = (uv[acc], idx[acc])
-        else:
-            self.last_measurements = (np.zeros((0, 2)), np.zeros(0, int))
-        self.n_kp = n if n >= p.min_keypoints else 0
+        return np.asarray(uv, float).reshape(-1, 2), np.asarray(idx, int)
 
     def _local_affine(self, kp_T, T_WC):
         """2x2 d(pixel)/d(pattern x, y) at each keypoint (N, 2, 2)."""

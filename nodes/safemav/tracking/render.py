@@ -34,8 +34,9 @@ C_BC_DOWN = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 class CameraParams:
     width: int = param(752, lo=16, hi=8192, unit="px", doc="image width (thesis hardware class)")
     height: int = param(480, lo=16, hi=8192, unit="px", doc="image height")
-    fx: float = param(300.0, gt=0, unit="px", assumed=True, doc="equidistant focal length x")
-    fy: float = param(300.0, gt=0, unit="px", assumed=True, doc="equidistant focal length y")
+    fx: float = param(220.0, gt=0, unit="px", assumed=True,
+                      doc="equidistant focal length x (220 px: +-98 deg horizontal, +-62 deg vertical)")
+    fy: float = param(220.0, gt=0, unit="px", assumed=True, doc="equidistant focal length y")
     cx: float = param(375.5, unit="px", assumed=True, doc="principal point x")
     cy: float = param(239.5, unit="px", assumed=True, doc="principal point y")
     k: list[float] = param([-0.02, 0.003, 0.0, 0.0], length=4, lo=-1.0, hi=1.0, assumed=True,
@@ -53,6 +54,7 @@ class FisheyeCamera:
         self.k = np.asarray(p.k, dtype=float)
         self.K = np.array([[p.fx, 0, p.cx], [0, p.fy, p.cy], [0, 0, 1.0]])
         self._grid_m: np.ndarray | None = None
+        self._grid_valid: np.ndarray | None = None
 
     # theta -> theta_d
     def _distort(self, th):
@@ -103,12 +105,20 @@ class FisheyeCamera:
         s = np.where(thd > 1e-12, np.tan(th) / np.maximum(thd, 1e-12), 1.0)
         return np.stack([mx * s, my * s], axis=1)
 
+    def grid_valid(self) -> np.ndarray:
+        """(H, W) bool: the pixel's ray is less than 88 deg off the optical axis (else: MAV body/sky)."""
+        self.grid()
+        return self._grid_valid
+
     def grid(self) -> np.ndarray:
         """Normalised coordinates of every pixel centre, (H*W, 1, 2) float32 (cached)."""
         if self._grid_m is None:
             W, H = self.p.width, self.p.height
             u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-            m = self.unproject(np.stack([u.ravel(), v.ravel()], axis=1))
+            uv = np.stack([u.ravel(), v.ravel()], axis=1)
+            m = self.unproject(uv)
+            thd = np.hypot((uv[:, 0] - self.p.cx) / self.p.fx, (uv[:, 1] - self.p.cy) / self.p.fy)
+            self._grid_valid = (self._distort(np.full(1, math.radians(88.0)))[0] > thd).reshape(H, W)
             self._grid_m = np.ascontiguousarray(m.reshape(-1, 1, 2).astype(np.float32))
         return self._grid_m
 
@@ -180,8 +190,9 @@ class Pattern:
 # ---------------------------------------------------------------------------------- vehicle
 @dataclass(frozen=True)
 class VehicleParams:
-    lobe_m: float = param(20.0, gt=1, hi=500, unit="m", assumed=True,
-                          doc="figure-eight (lemniscate of Gerono) half length; end-curve radius")
+    lobe_m: float = param(45.0, gt=1, hi=500, unit="m", assumed=True,
+                          doc="figure-eight (lemniscate of Gerono) half length a: 2a x a, tightest"
+                              " curve radius 0.21 a (9.4 m; 3.5 m/s^2 at 5.7 m/s), inside the MBZIRC arena")
     speed_mps: float = param(3.5, lo=0.0, hi=10.0, unit="m/s", doc="mean speed (Table 3.1: 1.3-5.7)")
     speed_var_mps: float = param(0.4, lo=0.0, hi=5.0, unit="m/s", assumed=True,
                                  doc="amplitude of the seeded speed changes")
@@ -306,6 +317,7 @@ class Renderer:
         W, H = p.camera.width, p.camera.height
         self.m = self.cam.grid()
         self.m2 = self.m.reshape(H, W, 2)
+        self._outside = ~self.cam.grid_valid()
         # quarter-resolution grid for the (smooth) ground
         self.Wg, self.Hg = W // 4, H // 4
         self.mg = np.ascontiguousarray(self.m2[1::4, 1::4][:self.Hg, :self.Wg].reshape(-1, 1, 2))
@@ -390,6 +402,7 @@ class Renderer:
             gimg[up] = 200
         mask = img == 0
         img[mask] = gimg[mask]
+        img[self._outside] = 35   # beyond 88 deg: the MAV's own frame / sky
         # motion blur along the image motion of the pattern centre during the exposure
         if p.exposure_s > 0:
             tr2 = self.target(t + p.exposure_s)
