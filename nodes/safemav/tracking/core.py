@@ -165,21 +165,25 @@ class TargetEKF:
         sk[:, 0, 1], sk[:, 0, 2], sk[:, 1, 2] = -a_W[:, 2], a_W[:, 1], -a_W[:, 0]
         sk[:, 1, 0], sk[:, 2, 0], sk[:, 2, 1] = a_W[:, 2], -a_W[:, 1], a_W[:, 0]
         H[:, :, 3:6] = -JC @ sk
+        self.last_affine = JC @ C_WT[:, :2]     # d u / d (x_T, y_T): local pattern -> image map
         return u, ok, H
 
-    def gate(self, z: np.ndarray, kp_T: np.ndarray, T_WC: np.ndarray):
-        """Per-keypoint χ² statistics d² (N,) of measured pixels z (N, 2) for keypoints kp_T."""
-        u, ok, H = self.h(kp_T, T_WC)
+    def gate(self, z: np.ndarray, kp_T: np.ndarray, T_WC: np.ndarray, pred=None):
+        """Per-keypoint χ² statistics d² (N,) of measured pixels z (N, 2) for keypoints kp_T.
+
+        ``pred``: (u, H) of these keypoints from :meth:`h` at the current state (saves recomputing)."""
+        u, H = pred if pred is not None else self.h(kp_T, T_WC)[::2]
         y = z - u
         S = H @ self.P @ H.transpose(0, 2, 1) + self.p.sigma_px ** 2 * np.eye(2)
         d2 = np.einsum("ni,nij,nj->n", y, np.linalg.inv(S), y)
         d2[~np.isfinite(d2)] = np.inf
         return d2, u, H
 
-    def update(self, z: np.ndarray, kp_T: np.ndarray, T_WC: np.ndarray, gate: bool = True) -> np.ndarray:
+    def update(self, z: np.ndarray, kp_T: np.ndarray, T_WC: np.ndarray, gate: bool = True,
+               pred=None) -> np.ndarray:
         """Batch update with the keypoints that pass the gate; returns the accepted mask (N,)."""
         z = np.asarray(z, float).reshape(-1, 2)
-        d2, u, H = self.gate(z, kp_T, T_WC)
+        d2, u, H = self.gate(z, kp_T, T_WC, pred)
         acc = d2 <= self.p.chi2_gate if gate else np.isfinite(d2)
         if not np.any(acc):
             return acc
@@ -223,8 +227,8 @@ class TargetTracker:
         self._frames_since_det = 0
         self.last_measurements: tuple = (np.zeros((0, 2)), np.zeros(0, int))  # (uv, keypoint idx)
         self._tex_levels = self.pattern.levels
-        self._tex_mask = [np.full(l.shape, 255, np.uint8) for l in self._tex_levels]
         self._tex_bin = [np.where(l > 127, 255, 0).astype(np.uint8) for l in self._tex_levels]
+        self._tex_binmask = [np.dstack([b, np.full(b.shape, 255, np.uint8)]) for b in self._tex_bin]
 
     # ------------------------------------------------------------------ public
     def process(self, t: float, image: np.ndarray, T_WC=None, r_WC=None, q_WC=None) -> TargetEstimate:
@@ -338,6 +342,7 @@ class TargetTracker:
         e.predict(t)
         kp = self.pattern.keypoints_T
         uv, idx = self._patch_measurements(image, T_WC)
+        pred = self._pred
         self._frames_since_det += 1
         if len(idx) < p.redetect_below or self._frames_since_det >= p.redetect_every:
             self._frames_since_det = 0
@@ -362,9 +367,10 @@ class TargetTracker:
                 # detected corners are more precise: they replace the patches of the same keypoints
                 keep = ~np.isin(idx, didx)
                 uv, idx = np.concatenate([duv, uv[keep]]), np.concatenate([didx, idx[keep]])
+                pred = None
         acc = np.zeros(len(idx), bool)
         if len(idx) >= p.min_keypoints:
-            acc = e.update(uv, kp[idx], T_WC)
+            acc = e.update(uv, kp[idx], T_WC, pred=pred)
             self.counters["gated_out"] += int((~acc).sum())
         return self._finish(t, uv, idx, acc)
 
@@ -383,68 +389,71 @@ class TargetTracker:
         """Template-matched pixel positions (N, 2) of the keypoints predicted in the image, indices (N,)."""
         p = self.params
         kp = self.pattern.keypoints_T
-        u_pred, ok, _ = self.ekf.h(kp, T_WC)
+        u_pred, ok, H = self.ekf.h(kp, T_WC)
+        A = self.ekf.last_affine
         half = p.search_px // 2
         H_img, W_img = image.shape
         ok &= (u_pred[:, 0] >= half) & (u_pred[:, 0] < W_img - half) & \
               (u_pred[:, 1] >= half) & (u_pred[:, 1] < H_img - half)
         uv, idx = [], []
-        if np.any(ok):
-            A = self._local_affine(kp[ok], T_WC)
-            for j, k in enumerate(np.flatnonzero(ok)):
-                m = self._match(image, u_pred[k], A[j], kp[k])
-                if m is not None:
-                    uv.append(m)
-                    idx.append(k)
-        return np.asarray(uv, float).reshape(-1, 2), np.asarray(idx, int)
-
-    def _local_affine(self, kp_T, T_WC):
-        """2x2 d(pixel)/d(pattern x, y) at each keypoint (N, 2, 2)."""
-        e = self.ekf
-        C_WT = quat.to_matrix(e.q)
-        C_CW = T_WC[:3, :3].T
-        p_C = (e.r + kp_T @ C_WT.T - T_WC[:3, 3]) @ C_CW.T
-        Jp = self.cam.project_jacobian(p_C)
-        return Jp @ (C_CW @ C_WT)[:, :2]
+        for k in np.flatnonzero(ok):
+            m = self._match(image, u_pred[k], A[k], kp[k])
+            if m is not None:
+                uv.append(m)
+                idx.append(k)
+        idx = np.asarray(idx, int)
+        self._pred = (u_pred[idx], H[idx])
+        return np.asarray(uv, float).reshape(-1, 2), idx
 
     def _match(self, image, u, A, kp_xy):
+        """Warped binary template of one keypoint searched in the binarised neighbourhood of u."""
         p = self.params
         ps, half = p.patch_px, p.search_px // 2
-        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-        if abs(det) < 1e-6:
-            return None
-        Ainv = np.array([[A[1, 1], -A[0, 1]], [-A[1, 0], A[0, 0]]]) / det   # pixel -> pattern m
-        # texture level: texels per pixel
-        texel = self.pattern.texel
-        scale = math.sqrt(abs(1.0 / det)) / texel
-        lvl = int(np.clip(math.floor(math.log2(max(scale / 1.5, 1.0))), 0, len(self._tex_levels) - 1))
-        s = 1.0 / (texel * 2 ** lvl)
-        M = np.array([[s, 0.0], [0.0, -s]]) @ Ainv                              # pixel -> texture
-        # keypoint in texture coordinates of this level: exact texel edge -> (col, row)
-        # (keypoint positions are texel edges, i.e. coordinates 'edge - 0.5' in pixel-centre units)
-        c0 = (kp_xy[0] + self.pattern.p.size_m / 2) * s - 0.5
-        r0 = (self.pattern.p.size_m / 2 - kp_xy[1]) * s - 0.5
-        off = np.array([c0, r0]) - M @ np.array([(ps - 1) / 2, (ps - 1) / 2])
-        Mw = np.column_stack([M, off])
-        tmpl = cv2.warpAffine(self._tex_bin[lvl], Mw, (ps, ps), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        mask = cv2.warpAffine(self._tex_mask[lvl], Mw, (ps, ps), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        nm = int(np.count_nonzero(mask))
-        if nm < ps * ps // 4:
-            return None
         x0, y0 = int(round(u[0])) - half, int(round(u[1])) - half
         region = image[y0:y0 + 2 * half, x0:x0 + 2 * half]
         if region.shape != (2 * half, 2 * half):
             return None
+        a00, a01, a10, a11 = float(A[0, 0]), float(A[0, 1]), float(A[1, 0]), float(A[1, 1])
+        det = a00 * a11 - a01 * a10
+        if abs(det) < 1e-6:
+            return None
+        # pixel offset -> pattern offset (A^-1), -> texture pixels of the mip level (x right, y down)
+        texel = self.pattern.texel
+        lvl = min(max(int(math.floor(math.log2(max(math.sqrt(1.0 / abs(det)) / texel / 1.5, 1.0)))), 0),
+                  len(self._tex_levels) - 1)
+        sc = 1.0 / (texel * (1 << lvl))
+        m00, m01 = sc * a11 / det, -sc * a01 / det
+        m10, m11 = sc * a10 / det, -sc * a00 / det
+        L2 = 0.5 * self.pattern.p.size_m
+        c0 = (kp_xy[0] + L2) * sc - 0.5
+        r0 = (L2 - kp_xy[1]) * sc - 0.5
+        h = 0.5 * (ps - 1)
+        Mw = np.array([[m00, m01, c0 - (m00 + m01) * h], [m10, m11, r0 - (m10 + m11) * h]])
+        # is the whole patch on the pattern? (its four corners in texture pixels)
+        n_tex = self._tex_levels[lvl].shape[0]
+        inside = True
+        for cx, cy in ((0, 0), (ps - 1, 0), (0, ps - 1), (ps - 1, ps - 1)):
+            tc = Mw[0, 0] * cx + Mw[0, 1] * cy + Mw[0, 2]
+            tr = Mw[1, 0] * cx + Mw[1, 1] * cy + Mw[1, 2]
+            if not (0.0 <= tc <= n_tex - 1 and 0.0 <= tr <= n_tex - 1):
+                inside = False
+                break
         _, rb = cv2.threshold(region, 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-        _, tb = cv2.threshold(tmpl, 127, 1, cv2.THRESH_BINARY)
-        if nm == ps * ps:
+        if inside:
+            tmpl = cv2.warpAffine(self._tex_bin[lvl], Mw, (ps, ps), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+            _, tb = cv2.threshold(tmpl, 127, 1, cv2.THRESH_BINARY)
+            nm = ps * ps
             res = cv2.matchTemplate(rb, tb, cv2.TM_SQDIFF)
-        else:  # masked SSD of binary images: sum(m t) - 2 corr(I, m t) + corr(I, m)
-            mf = (mask > 0).astype(np.float32)
-            mt = tb.astype(np.float32) * mf
+        else:
+            tm = cv2.warpAffine(self._tex_binmask[lvl], Mw, (ps, ps), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0))
+            mf = (tm[:, :, 1] > 127).astype(np.float32)
+            nm = int(mf.sum())
+            if nm < ps * ps // 4:
+                return None
+            mt = (tm[:, :, 0] > 127).astype(np.float32) * mf
             rf = rb.astype(np.float32)
+            # masked SSD of binary images: sum(m t) - 2 corr(I, m t) + corr(I, m)
             res = float(mt.sum()) - 2.0 * cv2.matchTemplate(rf, mt, cv2.TM_CCORR) + cv2.matchTemplate(rf, mf, cv2.TM_CCORR)
         _, _, (mx, my), _ = cv2.minMaxLoc(res)
         best = float(res[my, mx]) / nm
@@ -452,14 +461,14 @@ class TargetTracker:
             return None
         dx = dy = 0.0
         if 0 < mx < res.shape[1] - 1:
-            a, b, c = res[my, mx - 1], res[my, mx], res[my, mx + 1]
+            a, b, c = float(res[my, mx - 1]), float(res[my, mx]), float(res[my, mx + 1])
             den = a - 2 * b + c
             dx = 0.5 * (a - c) / den if den > 0 else 0.0
         if 0 < my < res.shape[0] - 1:
-            a, b, c = res[my - 1, mx], res[my, mx], res[my + 1, mx]
+            a, b, c = float(res[my - 1, mx]), float(res[my, mx]), float(res[my + 1, mx])
             den = a - 2 * b + c
             dy = 0.5 * (a - c) / den if den > 0 else 0.0
-        return np.array([x0 + mx + dx + (ps - 1) / 2, y0 + my + dy + (ps - 1) / 2])
+        return (x0 + mx + dx + h, y0 + my + dy + h)
 
     def _update_yaw_rate(self, t):
         if self.mode != "track":

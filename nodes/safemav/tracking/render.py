@@ -76,16 +76,28 @@ class FisheyeCamera:
         return u, ok
 
     def project_jacobian(self, p_C: np.ndarray) -> np.ndarray:
-        """d u / d p_C, (N, 2, 3), by central differences (vectorised)."""
+        """d u / d p_C, (N, 2, 3), analytic."""
         p_C = np.atleast_2d(np.asarray(p_C, dtype=float))
+        x, y, z = p_C[:, 0], p_C[:, 1], p_C[:, 2]
+        r = np.maximum(np.hypot(x, y), 1e-9)
+        rho2 = r * r + z * z
+        th = np.arctan2(r, z)
+        t2 = th * th
+        k1, k2, k3, k4 = self.k
+        thd = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+        dthd = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+        s = thd / r
+        # d theta / d(x, y, z)
+        dth = np.stack([x / r * z / rho2, y / r * z / rho2, -r / rho2], axis=1)
+        # d s / d(x, y, z) = (theta_d' dtheta) / r - theta_d / r^2 * dr
+        ds = dthd[:, None] * dth / r[:, None]
+        ds[:, 0] -= thd * x / r ** 3
+        ds[:, 1] -= thd * y / r ** 3
         J = np.empty((len(p_C), 2, 3))
-        h = 1e-6 * np.maximum(1.0, np.abs(p_C[:, 2:3]))
-        for i in range(3):
-            d = np.zeros_like(p_C)
-            d[:, i] = h[:, 0]
-            up, _ = self.project(p_C + d)
-            um, _ = self.project(p_C - d)
-            J[:, :, i] = (up - um) / (2 * h)
+        J[:, 0, :] = self.p.fx * x[:, None] * ds
+        J[:, 1, :] = self.p.fy * y[:, None] * ds
+        J[:, 0, 0] += self.p.fx * s
+        J[:, 1, 1] += self.p.fy * s
         return J
 
     def unproject(self, uv: np.ndarray) -> np.ndarray:
