@@ -37,11 +37,12 @@ class Case:
     scenario: str = "hover"         # hover | square
     seed: int = 0
     t_fail: float | None = None     # None: hover 2.0 s, square half-way along the first edge
-    duration_s: float | None = None  # None: hover 6 s, square 9 s (ends in the hold at waypoint 2)
+    duration_s: float | None = None  # None: hover 8 s, square 9 s (ends in the hold at waypoint 2)
     imu_noise: bool = True
     strategy: str = "reverse_opposite"
     known_failure: bool = False     # True: skip the EKF, declare at t_fail + detect_delay_s
     detect_delay_s: float = 0.085
+    m_ext_B: tuple = (0.0, 0.0, 0.0)  # constant body moment (N m), e.g. a yaw-moment model mismatch
 
 
 @dataclass
@@ -148,6 +149,8 @@ def run(setup: Setup, case: Case, recovery: RecoveryParams | None = None, trace:
     plant = Plant(sim.vehicle, plant_params, seed=case.seed)
     omega_h = float(sim.vehicle.propulsion.omega_from_thrust(np.array([sim.vehicle.hover_thrust_n / 6]))[0])
     plant.set_state(r_WB=HOVER_R, omega=np.full(6, omega_h), on_ground=False)
+    if any(case.m_ext_B):
+        plant.set_external_wrench(M_B=case.m_ext_B)
     npar = setup.npar
     nm = setup.nmpc
     nm.reset()
@@ -167,7 +170,7 @@ def run(setup: Setup, case: Case, recovery: RecoveryParams | None = None, trace:
     else:
         traj = None
         t_fail = case.t_fail if case.t_fail is not None else 2.0
-        duration = case.duration_s if case.duration_s is not None else 6.0
+        duration = case.duration_s if case.duration_s is not None else 8.0
     N = npar.horizon_steps
     tg = np.concatenate([[0.0], np.cumsum(npar.time_steps())])
     hover_ref = NmpcReference.hover(HOVER_R, 0.0, npar)

@@ -43,13 +43,13 @@ class RecoveryParams:
     strategy: str = param("reverse_opposite", choices=STRATEGIES,
                           doc="final strategy (thesis 4.8.2: reverse the motor opposite the failed one)")
     # ---------------------------------------------------------------- stage 1: stabilise
-    stabilise_min_s: float = param(0.3, lo=0, hi=5, unit="s", assumed=True,
+    stabilise_min_s: float = param(0.2, lo=0, hi=5, unit="s", assumed=True,
                                    doc="stage 1 (no reversal, yaw dropped) lasts at least this")
     stabilise_max_s: float = param(1.5, lo=0, hi=10, unit="s", assumed=True,
                                    doc="stage 1 ends after this even if the rates are not yet small")
-    rate_ok_radps: float = param(0.5, gt=0, hi=10, unit="rad/s", assumed=True,
+    rate_ok_radps: float = param(1.0, gt=0, hi=10, unit="rad/s", assumed=True,
                                  doc="roll/pitch rate below which stage 2 may start")
-    tilt_ok_rad: float = param(0.2, gt=0, hi=1.5, unit="rad", assumed=True,
+    tilt_ok_rad: float = param(0.3, gt=0, hi=1.5, unit="rad", assumed=True,
                                doc="tilt below which stage 2 may start")
     # ---------------------------------------------------------------- NMPC
     box: str = param("hover_cut", choices=["admissible", "hover_cut", "healthy"],
@@ -74,8 +74,8 @@ class RecoveryParams:
     box_cap_healthy: bool = param(False, doc="true: the reduced box is never wider than the healthy one; false: only its yaw-moment and thrust limits are capped (the roll/pitch authority of the five motors is larger than the healthy 4-D box, which is limited by its corners)")
     vel_gain_scale: float = param(1.0, gt=0, hi=10, assumed=True,
                                   doc="NMPC velocity gains (q_v, qN_v) x this after the failure")
-    r_u_post: tuple[float, ...] = param([2.0, 2.0, 20.0, 0.02], length=4, lo=0, assumed=True,
-                                        doc="NMPC input weights after the failure (yaw moment expensive)")
+    r_u_post: tuple[float, ...] = param([2.0, 2.0, 2.0, 0.02], length=4, lo=0, assumed=True,
+                                        doc="NMPC input weights after the failure (roll/pitch and yaw 2x the healthy ones; a higher yaw weight left a yaw offset under a yaw-moment mismatch)")
     # ---------------------------------------------------------------- allocation
     alloc_weights_post: tuple[float, ...] = param([10.0, 10.0, 0.3, 1.0], length=4, gt=0, assumed=True,
                                                   doc="allocation W after the failure (yaw given up first)")
