@@ -36,7 +36,9 @@ def test_fly_refuses_to_arm_without_a_converged_estimate(tmp_path):
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     m = json.loads((out / "metrics.json").read_text())["metrics"]
     events = "\n".join(m["events"])
-    assert "FCU link waiting->connected" in events                       # the link came up
-    assert "refusing to arm" in events and "state estimate" in events    # ... but no mocap: no estimate
+    assert m["fcu_connected"]                                            # the link came up (latched /fcu/state)
+    # ... but there is no mocap, so no state estimate: the mission says why it does not arm
+    assert m["mission_last_state"] == "Idle"
+    assert "pre-flight checks failed" in m["mission_last_reason"] and "state estimate" in m["mission_last_reason"]
     assert "Armed" not in events and m["mission_states"] in ([], ["Idle"])
     assert "sim" not in m["process_exit_codes"]                          # the real graph: no simulator

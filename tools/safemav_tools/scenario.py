@@ -174,6 +174,9 @@ def run_scenario(args) -> int:
         metrics = {"evaluation_error": repr(e)}
         completed = False
     metrics["process_exit_codes"] = codes
+    metrics["fcu_connected"] = any(row[1] for row in series.get("fcu", []))
+    metrics["mission_last_state"] = sup.mission_state
+    metrics["mission_last_reason"] = sup.mission_reason
     if failure:
         metrics["failure"] = failure
     try:
