@@ -227,7 +227,8 @@ class TargetTracker:
         self._frames_since_det = 0
         self.last_measurements: tuple = (np.zeros((0, 2)), np.zeros(0, int))  # (uv, keypoint idx)
         self._tex_levels = self.pattern.levels
-        self._tex_bin = [np.where(l > 127, 255, 0).astype(np.uint8) for l in self._tex_levels]
+        # grey mip levels (as rendered/imaged), binarised after warping: corners round off like the image's
+        self._tex_bin = list(self._tex_levels)
         self._tex_binmask = [np.dstack([b, np.full(b.shape, 255, np.uint8)]) for b in self._tex_bin]
 
     # ------------------------------------------------------------------ public
@@ -364,10 +365,12 @@ class TargetTracker:
                         uv, idx = duv, didx
                         acc = e.update(uv, kp[idx], T_WC, gate=False)
                         return self._finish(t, uv, idx, acc)
-                # detected corners are more precise: they replace the patches of the same keypoints
-                keep = ~np.isin(idx, didx)
-                uv, idx = np.concatenate([duv, uv[keep]]), np.concatenate([didx, idx[keep]])
-                pred = None
+                # consistent: the detected corners fill in keypoints the patches missed (the patch
+                # matches are unbiased; aruco's corners sit ~0.3 px inside the tag -> depth bias)
+                add = ~np.isin(didx, idx)
+                if np.any(add):
+                    uv, idx = np.concatenate([uv, duv[add]]), np.concatenate([idx, didx[add]])
+                    pred = None
         acc = np.zeros(len(idx), bool)
         if len(idx) >= p.min_keypoints:
             acc = e.update(uv, kp[idx], T_WC, pred=pred)
@@ -438,12 +441,19 @@ class TargetTracker:
             if not (0.0 <= tc <= n_tex - 1 and 0.0 <= tr <= n_tex - 1):
                 inside = False
                 break
-        _, rb = cv2.threshold(region, 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        # binarise at the mid-grey between the darkest and brightest pixel: black and white of the
+        # pattern split evenly whatever share of the window the ground takes (Otsu would shift the
+        # edges, and so the corners, by up to a pixel)
+        lo, hi, _, _ = cv2.minMaxLoc(region)
+        if hi - lo < 30:
+            return None
+        _, rb = cv2.threshold(region, 0.5 * (lo + hi), 1, cv2.THRESH_BINARY)
+        # masked SSD of binary images in one correlation: sum(m t) + corr(I, m (1 - 2 t))
         if inside:
             tmpl = cv2.warpAffine(self._tex_bin[lvl], Mw, (ps, ps), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
-            _, tb = cv2.threshold(tmpl, 127, 1, cv2.THRESH_BINARY)
+            tb = (tmpl > 127).astype(np.float32)
             nm = ps * ps
-            res = cv2.matchTemplate(rb, tb, cv2.TM_SQDIFF)
+            k = 1.0 - 2.0 * tb
         else:
             tm = cv2.warpAffine(self._tex_binmask[lvl], Mw, (ps, ps), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0))
@@ -451,10 +461,10 @@ class TargetTracker:
             nm = int(mf.sum())
             if nm < ps * ps // 4:
                 return None
-            mt = (tm[:, :, 0] > 127).astype(np.float32) * mf
-            rf = rb.astype(np.float32)
-            # masked SSD of binary images: sum(m t) - 2 corr(I, m t) + corr(I, m)
-            res = float(mt.sum()) - 2.0 * cv2.matchTemplate(rf, mt, cv2.TM_CCORR) + cv2.matchTemplate(rf, mf, cv2.TM_CCORR)
+            tb = (tm[:, :, 0] > 127).astype(np.float32) * mf
+            k = mf - 2.0 * tb
+        res = cv2.matchTemplate(rb.astype(np.float32), k, cv2.TM_CCORR)
+        res += float(tb.sum())
         _, _, (mx, my), _ = cv2.minMaxLoc(res)
         best = float(res[my, mx]) / nm
         if not math.isfinite(best) or best > p.max_sqdiff:

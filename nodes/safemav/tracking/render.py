@@ -166,7 +166,7 @@ class Pattern:
         if gap <= 0:
             raise ValueError("tags do not fit on the pattern")
         self.dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
-        n = int(round(L / p.texel_m))
+        n = max(64, int(round(L / p.texel_m / 32.0)) * 32)   # halves exactly for the mip levels
         self.texel = L / n
         tex = np.full((n, n), 235, np.uint8)
         ts = int(round(s / self.texel))
@@ -188,7 +188,8 @@ class Pattern:
         self.keypoints_T = np.concatenate([corners[int(t)] for t in p.tag_ids])   # (16, 3)
         self.levels = [tex]
         while self.levels[-1].shape[0] > 64:
-            self.levels.append(cv2.pyrDown(self.levels[-1]))
+            l0 = self.levels[-1]   # 2x2 box average: level-l texel j is centred on level-0 texels 2^l j + (2^l - 1)/2
+            self.levels.append(cv2.resize(l0, (l0.shape[1] // 2, l0.shape[0] // 2), interpolation=cv2.INTER_AREA))
 
     def keypoint_index(self, tag_id: int, corner: int) -> int:
         return list(self.p.tag_ids).index(int(tag_id)) * 4 + corner
