@@ -8,12 +8,16 @@ keypoint gated by a χ² test (threshold 9).
 
 Acquisition ('search' mode): ``cv2.aruco`` detection of the pattern's AprilTags → corner keypoints
 with known pattern coordinates → planar PnP (IPPE, the solution with the pattern normal closest to
-world up) initialises the filter.  Tracking ('track' mode): for every keypoint predicted inside the
-image, a 20 x 20 template is warped from the pattern texture with the local affine map of the
-predicted pose, binarised, and searched (masked square difference, brute force) in the Otsu-
+world up) initialises the filter (velocity 0, wide prior).  Tracking ('track' mode): for every
+keypoint predicted inside the image, a 20 x 20 template is warped from the pattern texture with the
+local affine map of the predicted pose (mip level matched to the image scale), binarised, and
+searched brute force (masked square difference where the patch overhangs the pattern) in the
 binarised 60 x 60 neighbourhood of the prediction; too-high differences and χ²-failing residuals
-are discarded.  If fewer than ``redetect_below`` keypoints survive, the tags are detected again and
-their corners are used instead.  No update for ``lost_timeout_s`` → 'search' (estimate invalid).
+are discarded.  The tags are detected again every ``redetect_every`` frames, or when fewer than
+``redetect_below`` keypoints were matched: if most detected corners fail the χ² gate (lost lock, or
+the four look-alike tags aliased onto each other) the pose is re-initialised by PnP; otherwise the
+detected corners only fill in keypoints the patches missed.  No update for ``lost_timeout_s`` →
+'search' (estimate invalid).
 """
 from __future__ import annotations
 
