@@ -277,8 +277,7 @@ class TargetTracker:
         e = self.ekf
         if e.initialised and math.isfinite(t) and t > e.t:
             r, q, v, P = TargetEKF.propagate(e.r, e.q, e.v, e.P, t - e.t, e.p)
-            yaw = quat.yaw(q) + self.yaw_rate * 0.0
-            est.r_WT, est.P, est.t, est.yaw = r, P, float(t), yaw
+            est.r_WT, est.P, est.t = r, P, float(t)   # constant orientation model (eq 3.22)
             est.time_since_detection_s = float(t) - self.t_last
             est.valid = est.valid and (t - self.t_last) <= self.params.lost_timeout_s
         return est
