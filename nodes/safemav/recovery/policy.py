@@ -63,6 +63,11 @@ class RecoveryParams:
                                             doc="collective-thrust range of the reduced box")
     box_margin: float = param(0.9, gt=0, hi=1.0, assumed=True,
                               doc="roll/pitch half width = this x the largest one whose corners are admissible")
+    stabilise_thrust_min_mg: float = param(0.87, lo=0, hi=0.95, assumed=True,
+                                           doc="collective-thrust floor of the NMPC box in stage 1, x m g: the "
+                                               "NMPC may not trade altitude for attitude while the vehicle is "
+                                               "still rotating (0.87 m g cut the altitude loss with a 0.17 s "
+                                               "detection from 0.49 to 0.40 m)")
     q_q_stabilise: tuple[float, ...] = param([5.0, 5.0, 0.0], length=3, lo=0, assumed=True,
                                              doc="NMPC orientation gain in stage 1 (yaw dropped)")
     q_q_recover: tuple[float, ...] = param([5.0, 5.0, 3.0], length=3, lo=0, assumed=True,
@@ -232,6 +237,8 @@ class RecoveryPolicy:
                     else:   # yaw moment and thrust never wider than healthy; roll/pitch from V
                         lo[2:] = [max(a, b) for a, b in zip(lo[2:], self.healthy_box[0][2:])]
                         hi[2:] = [min(a, b) for a, b in zip(hi[2:], self.healthy_box[1][2:])]
+                    if stage == "stabilise":
+                        lo[3] = max(lo[3], self.p.stabilise_thrust_min_mg * mg)
                     boxes[stage] = (tuple(lo), tuple(hi))
                     info[stage] = r[2]
         self._box_cache[key] = (boxes, info)
