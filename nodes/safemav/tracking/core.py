@@ -73,6 +73,8 @@ class TrackerParams:
                                  doc="a frame gap larger than this is predicted in one step but counted")
     yaw_rate_tau_s: float = param(0.3, gt=0, hi=10, unit="s", assumed=True,
                                   doc="low-pass time constant of the reported yaw rate")
+    pose_max_age_s: float = param(0.02, gt=0, hi=1, unit="s", assumed=True,
+                                  doc="node: the MAV pose for an image must be within this of its stamp")
     aruco_thresh_win: list[int] = param([5, 15], length=2, lo=3, hi=99, unit="px", assumed=True,
                                         doc="adaptive threshold window min/max of the tag detector")
 
@@ -96,6 +98,11 @@ class TargetEstimate:
     mode: str = "search"
     time_since_detection_s: float = math.inf
     t_last_detection: float = -math.inf
+
+    def P_r_v_theta(self) -> np.ndarray:
+        """P reordered to [δr, δv, δα] (safemav_interfaces/TargetState covariance order, dim 9)."""
+        i = np.r_[0:3, 6:9, 3:6]
+        return self.P[np.ix_(i, i)]
 
 
 def _pose(T_WC=None, r_WC=None, q_WC=None):
