@@ -42,6 +42,7 @@ def test_tracks_the_rendered_pattern_at_table_3_1_speeds(speed):
     assert np.median(ep) < 0.03 and ep.max() < 0.10
     assert np.median(ev) < 0.25 and ev.max() < 0.8
     assert np.degrees(eyaw.max()) < 3.0
+    assert max(abs(e.yaw_rate - tr["yaw_rate"]) for _, tr, e in conv) < 0.1
     assert min(e.n_keypoints for _, _, e in conv) >= 8
 
 
