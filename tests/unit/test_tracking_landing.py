@@ -1,5 +1,4 @@
 """Landing mission core (Fig 3.9, Fig 3.10, Table 3.2) and the closed-loop landing on the pattern."""
-import math
 
 import numpy as np
 import pytest
