@@ -15,6 +15,7 @@ NODES = {
     "mission_node": "safemav.mission.node:main",
     "mpc_node": "safemav.mpc.node:main",
     "recorder_node": "safemav.record.node:main",
+    "tracker_node": "safemav.tracking.node:main",
 }
 
 setup(
