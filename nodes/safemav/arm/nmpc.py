@@ -77,9 +77,9 @@ class ArmMount:
 @dataclass(frozen=True)
 class ArmNmpcWeights:
     """Diagonal gains of eq 5.7 (the thesis tuned them experimentally and gives none): ASSUMED."""
-    q_rB: tuple[float, ...] = param([20.0, 20.0, 30.0], length=3, lo=0, assumed=True, doc="MAV position")
+    q_rB: tuple[float, ...] = param([60.0, 60.0, 60.0], length=3, lo=0, assumed=True, doc="MAV position")
     q_q: tuple[float, ...] = param([10.0, 10.0, 10.0], length=3, lo=0, assumed=True, doc="orientation")
-    q_v: tuple[float, ...] = param([3.0, 3.0, 3.0], length=3, lo=0, assumed=True, doc="velocity")
+    q_v: tuple[float, ...] = param([6.0, 6.0, 6.0], length=3, lo=0, assumed=True, doc="velocity")
     q_w: tuple[float, ...] = param([0.3, 0.3, 0.3], length=3, lo=0, assumed=True, doc="body rate")
     q_rE: tuple[float, ...] = param([3000.0, 3000.0, 3000.0], length=3, lo=0, assumed=True,
                                     doc="end effector position in T axes (x, y in plane, z normal)")
