@@ -183,16 +183,6 @@ class IkResult:
     reason: np.ndarray       # (...,) 0 ok, 1 out of reach, 2 joint/cone limits, 3 safety zone
 
 
-def _cones(p_AE: np.ndarray, theta: np.ndarray, g: ArmGeometry):
-    """cos of the rod tilt at the elbow socket and at the effector socket, (..., 3) each."""
-    J = elbows(theta, g)                                                     # (..., 3, 3)
-    P = p_AE[..., None, :] + g.r_m * np.stack([_C, _S, np.zeros(3)], axis=-1)
-    rod = P - J
-    rod = rod / np.linalg.norm(rod, axis=-1, keepdims=True)
-    s = np.stack([-np.sin(theta) * _C, -np.sin(theta) * _S, -np.cos(theta)], axis=-1)
-    return np.sum(rod * s, axis=-1), -rod[..., 2]
-
-
 def inverse(p_AE, params: DeltaParams = DeltaParams(), use_safe_zone: bool = True) -> IkResult:
     """IK, eq 2.16–2.17: A r_E (..., 3) -> joint angles, eliminating impossible solutions."""
     g, lim = params.geometry, params.limits
@@ -238,7 +228,8 @@ def inverse(p_AE, params: DeltaParams = DeltaParams(), use_safe_zone: bool = Tru
 
 
 def _cones_single(p_rep: np.ndarray, theta: np.ndarray, g: ArmGeometry):
-    """_cones for per-arm repeated effector positions p_rep (..., 3 arms, 3)."""
+    """cos of the rod tilt at the elbow socket and at the effector socket, (..., 3) each, for
+    per-arm repeated effector positions p_rep (..., 3 arms, 3)."""
     J = elbows(theta, g)
     P = p_rep + g.r_m * np.stack([_C, _S, np.zeros(3)], axis=-1)
     rod = P - J
@@ -536,8 +527,9 @@ class Reprojector:
         best = None
         # seeds: the boundary point on the segment from the nominal position, and the nearest points
         # of the precomputed boundary cloud (the distance has several local minima in θ-space)
-        th = np.empty(3)
-        _ik1(self.boundary_on_segment(p_cmd), self._geo, self._lim4, self._safe, th)
+        th = np.full(3, np.nan)
+        if not _ik1(self.boundary_on_segment(p_cmd), self._geo, self._lim4, self._safe, th):
+            th[:] = np.nan
         seeds = [th]
         d2 = np.sum((self.cloud - p_cmd) ** 2, axis=1)
         k = min(self.n_seeds, len(d2))
