@@ -37,9 +37,16 @@ class FaultSchedule:
 
 
 @dataclass(frozen=True)
+class MocapDropout:
+    at_s: float = param(0.0, lo=0, unit="s", doc="sim time the motion-capture stream stops")
+    duration_s: float = param(0.0, lo=0, hi=3600, unit="s", doc="how long no pose is delivered (0 = never)")
+
+
+@dataclass(frozen=True)
 class SimNodeParams(SimConfig):
     emulator: EmulatorParams = section(EmulatorParams)
     fault: FaultSchedule = section(FaultSchedule)
+    mocap_dropout: MocapDropout = section(MocapDropout)
     seed: int = param(1, lo=0, doc="seed of every random process of the run")
     lockstep: bool = param(True, doc="advance only when the last tick's commands arrived (with a timeout)")
     realtime: bool = param(False, doc="follow the wall clock")
@@ -84,7 +91,10 @@ class SimNode(SafemavNode):
     def _on_tick(self, info: TickInfo) -> None:
         self._publish_clock(info.t)
         stamp = s_to_stamp(info.t)
-        if info.mocap is not None:
+        d = self.p.mocap_dropout
+        if info.mocap is not None and d.duration_s > 0 and d.at_s <= info.mocap.t_capture < d.at_s + d.duration_s:
+            self.diag.count("mocap_dropped")        # the lab's motion-capture link is out
+        elif info.mocap is not None:
             m = PoseStamped()
             m.header.stamp = s_to_stamp(info.mocap.t_capture)
             m.header.frame_id = T.WORLD_FRAME
