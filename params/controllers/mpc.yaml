@@ -13,7 +13,12 @@ mpc:
     state_timeout_s: 0.1
     tick_deadline_ms: 10.0
     use_rates: false
-# The MAVLink node drives PX4 with SET_ATTITUDE_TARGET in this graph.
+# The MAVLink node drives PX4 with SET_ATTITUDE_TARGET in this graph; the normalised thrust depends on
+# the measured battery voltage. Its voltage timeout runs on the wall clock: in a lockstep run on a
+# loaded machine (real-time factor 0.2) BATTERY_STATUS (2 Hz simulated) can be > 5 s of wall time
+# apart, the thrust model then falls back to the nominal voltage and the vehicle sinks or climbs
+# 1-5 cm (seen in `safemav sim aabm`). A slow voltage is still the best voltage: keep it.
 mavlink:
   ros__parameters:
     output_mode: attitude
+    battery_timeout_s: 120.0

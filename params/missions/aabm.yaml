@@ -6,7 +6,7 @@ mission:
     mission: path
     path_generator: wavy_print
     takeoff_altitude_m: 1.0
-    path_center: [-0.4, 0.0, 1.0]
+    path_center: [-0.4, 0.0, 1.0]          # start point (centre + radius, 0, 0) = above the take-off point
     path_radius_m: 0.4
     path_wave_m: 0.03
     path_lobes: 8

@@ -15,8 +15,9 @@ Signals (arrays of equal length n, uniformly sampled):
   c_hover(V) = a + b V of Fig 3.4 is fitted on the near-hover samples (|v_z| and |a_z| small).
 
 CLI: ``python -m safemav.mpc.identify flight.npz [-o mpc_model.yaml] [--node mpc]``
-(.npz with those keys, or a .csv with a header naming the columns: t, theta_cmd, phi_cmd,
-theta, phi, vx, vy, vz, az_cmd).
+(.npz with those keys, a .csv with a header naming the columns: t, theta_cmd, phi_cmd,
+theta, phi, vx, vy, vz, az_cmd, or an MCAP recording / bag directory of a linear-MPC flight:
+/odometry and /attitude_setpoint resampled on a uniform grid by :func:`signals_from_mcap`).
 """
 from __future__ import annotations
 
@@ -298,6 +299,8 @@ def to_yaml(ident: Identification, node: str = "mpc") -> str:
 
 def load_signals(path: str | Path) -> dict:
     path = Path(path)
+    if path.suffix == ".mcap" or path.is_dir():
+        return signals_from_mcap(path)
     if path.suffix == ".npz":
         with np.load(path) as z:
             return {k: z[k] for k in z.files}
@@ -307,7 +310,49 @@ def load_signals(path: str | Path) -> dict:
         if "vx" in sig:
             sig["v_N"] = np.stack([sig.pop("vx"), sig.pop("vy"), sig.pop("vz")], axis=1)
         return sig
-    raise ValueError(f"{path}: expected a .npz or .csv file")
+    raise ValueError(f"{path}: expected a .npz, .csv or .mcap file (or a bag directory)")
+
+
+def signals_from_mcap(path: str | Path, dt: float = 0.01, mass_kg: float | None = None,
+                      odometry: str = "/odometry", setpoint: str = "/attitude_setpoint") -> dict:
+    """Identification signals from a recording (``safemav.record.series.load_series``): the state
+    from ``odometry`` (linear interpolation), the commands from ``setpoint`` (held, as the attitude
+    controller holds them) on a uniform grid of ``dt`` over the span where both exist.  theta/phi are
+    the ZYX pitch/roll (yaw-free: frame N); az_cmd = T cos(phi_c) cos(theta_c) / m - g inverts the
+    tilt-compensated thrust of the MPC (mass: ``mass_kg`` or the default vehicle's)."""
+    from safemav.common import quat
+    from safemav.common.vehicle import Vehicle
+    from safemav.record.series import load_series
+    s = load_series(path, [odometry, setpoint])
+    if odometry not in s or setpoint not in s:
+        raise ValueError(f"{path}: needs {odometry} and {setpoint} (found {sorted(s)})")
+    od, sp = s[odometry], s[setpoint]
+    to, ts = np.asarray(od["t"], float), np.asarray(sp["t"], float)
+    io, isp = np.argsort(to, kind="stable"), np.argsort(ts, kind="stable")
+    to, ts = to[io], ts[isp]
+    if len(to) < 2 or len(ts) < 2:
+        raise ValueError(f"{path}: too few {odometry} / {setpoint} messages")
+    t0, t1 = max(to[0], ts[0]), min(to[-1], ts[-1])
+    t = np.arange(t0, t1, dt)
+    if len(t) < 50:
+        raise ValueError(f"{path}: {odometry} and {setpoint} overlap for {max(t1 - t0, 0.0):.2f} s only")
+    q = np.asarray(od["orientation"], float)[io]
+    vB = np.asarray(od["velocity"], float)[io]
+    vW = np.array([quat.rotate(qq, vv) for qq, vv in zip(q, vB)])
+    eul = np.array([quat.to_euler(qq) for qq in q])           # roll, pitch, yaw
+    yaw = np.unwrap(eul[:, 2])
+
+    def lin(x):
+        return np.interp(t, to, x)
+    k = np.clip(np.searchsorted(ts, t + 1e-6, side="right") - 1, 0, len(ts) - 1)   # hold (1 µs: stamp rounding)
+    qc = np.asarray(sp["orientation"], float)[isp][k]
+    ec = np.array([quat.to_euler(qq) for qq in qc])
+    thrust = np.asarray(sp["thrust_n"], float)[isp][k]
+    m = float(mass_kg) if mass_kg else Vehicle().mass_kg
+    az = thrust * np.cos(ec[:, 0]) * np.cos(ec[:, 1]) / m - G
+    return {"t": t - t[0], "theta_cmd": ec[:, 1], "phi_cmd": ec[:, 0], "theta": lin(eul[:, 1]),
+            "phi": lin(eul[:, 0]), "v_W": np.stack([lin(vW[:, i]) for i in range(3)], axis=1),
+            "yaw": lin(yaw), "az_cmd": az}
 
 
 # ---------------------------------------------------------------------- synthetic data
@@ -358,7 +403,7 @@ def synthetic_flight(coeffs: dict, duration_s=120.0, dt=0.01, noise_att=math.rad
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="safemav-mpc-identify", description=__doc__.split("\n")[0])
-    ap.add_argument("signals", help=".npz or .csv with the recorded signals")
+    ap.add_argument("signals", help=".npz or .csv with the recorded signals, or an MCAP recording / bag directory")
     ap.add_argument("-o", "--output", help="ROS 2 parameter YAML to write")
     ap.add_argument("--node", default="mpc", help="node name in the YAML (default mpc)")
     ap.add_argument("--train-frac", type=float, default=0.7)
