@@ -151,9 +151,10 @@ def run_scenario(args) -> int:
                 break
             if real:
                 sup.t_clock = t                     # progress in wall time: there is no /clock
-            if not args.quiet and w - last_print > 1.0:
-                last_print = w
-                sys.stdout.write("\r" + sup.progress_line(duration, w) + " " * 4)
+            tty = sys.stdout.isatty()
+            if not args.quiet and w - last_print > (1.0 if tty else 10.0):
+                last_print = w                      # a terminal gets one live line, a log a line every 10 s
+                sys.stdout.write(("\r" if tty else "") + sup.progress_line(duration, w) + (" " * 4 if tty else "\n"))
                 sys.stdout.flush()
     finally:
         codes = launcher.stop()
@@ -161,7 +162,7 @@ def run_scenario(args) -> int:
         signal.signal(signal.SIGTERM, old_term)
     wall = time.monotonic() - t_wall0
     if not args.quiet:
-        sys.stdout.write("\r" + sup.progress_line(duration, wall) + "\n")
+        sys.stdout.write(("\r" if sys.stdout.isatty() else "") + sup.progress_line(duration, wall) + "\n")
     bad_exits = {k: v for k, v in codes.items() if v not in (0,)}
     completed = failure is None and not bad_exits
 
