@@ -30,7 +30,19 @@ from .core import AllocationParams, Allocator
 class AllocationNodeParams(AllocationParams):
     follow_health: bool = param(True, doc="apply failures declared on /motor_health")
     deadline_ms: float = param(1.0, gt=0, hi=100, unit="ms")
+    idle_thrust_n: float = param(0.0, lo=0, hi=2.0, unit="N", assumed=True,
+                                 doc="healthy flight: no motor is commanded below this (ESC idle, as PX4's "
+                                     "idle throttle), so no rotor stalls and restarts slowly; dropped on a "
+                                     "failure (the opposite motor must pass through zero)")
     recovery: RecoveryParams = section(RecoveryParams)
+
+
+def with_idle(p: AllocationNodeParams) -> AllocationNodeParams:
+    """The healthy-flight parameters: positive thrust bounded below by the idle thrust."""
+    if p.idle_thrust_n <= 0:
+        return p
+    prop = dataclasses.replace(p.vehicle.propulsion, f_min_pos=max(p.vehicle.propulsion.f_min_pos, p.idle_thrust_n))
+    return dataclasses.replace(p, vehicle=dataclasses.replace(p.vehicle, propulsion=prop))
 
 
 class AllocationNode(SafemavNode):
@@ -38,7 +50,7 @@ class AllocationNode(SafemavNode):
 
     def __init__(self, overrides: dict | None = None, **kwargs):
         super().__init__("allocation", overrides=overrides, **kwargs)
-        self.core = Allocator(self.p)
+        self.core = Allocator(with_idle(self.p))
         self.pub = self.create_publisher(MotorCommands, T.MOTOR_COMMANDS, QOS_STREAM)
         self.stats_pub = self.create_publisher(SolverStats, T.ALLOCATION_STATS, QOS_STREAM)
         self.create_subscription(WrenchStamped, T.WRENCH_CMD, self._on_wrench, QOS_STREAM)
@@ -58,6 +70,8 @@ class AllocationNode(SafemavNode):
             return
         for i, failed in enumerate(m.failed):
             if failed and not self.core.failed[i]:
+                if self.p.idle_thrust_n > 0:          # back to the full thrust range (set_failed rebuilds)
+                    self.core.params = dataclasses.replace(self.core.params, vehicle=self.p.vehicle)
                 self.core.set_failed(i, True)
                 ch = self.recovery.on_failure(i, self.now_s())
                 if ch is not None:

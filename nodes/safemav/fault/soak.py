@@ -32,10 +32,10 @@ CYCLE = [(4.0, (1.0, 0.0, 3.0), 0.0), (4.0, (-1.0, 0.0, 1.0), 180.0), (3.0, (1.0
 IMU_AT = {2: 0.003, 4: 0.002, 7: 0.003, 9: 0.002}     # plant step index in a 10 ms tick → dt since last
 
 
-def run(minutes: float, seed: int = 1, gust: float = 0.8, progress=None, sets=()) -> dict:
+def run(minutes: float, seed: int = 1, gust: float = 0.8, progress=None, sets=(), alloc_sets=()) -> dict:
     from pathlib import Path
     from safemav.allocation.core import Allocator
-    from safemav.allocation.node import AllocationNodeParams
+    from safemav.allocation.node import AllocationNodeParams, with_idle
     from safemav.fault.core import HealthEkf
     from safemav.fault.node import FaultNodeParams
     from safemav.nmpc.core import Nmpc, NmpcReference
@@ -50,7 +50,8 @@ def run(minutes: float, seed: int = 1, gust: float = 0.8, progress=None, sets=()
     plant = Plant(cfg.vehicle, dataclasses.replace(cfg.plant, wind=wind, seed=seed), seed=seed)
     npar = P.load(NmpcNodeParams, files, "nmpc")
     npar = dataclasses.replace(npar, deadline_ms=1e6)      # repeatable: no wall-clock fallbacks
-    nm, al = Nmpc(npar), Allocator(P.load(AllocationNodeParams, files, "allocation"))
+    apar = P.load(AllocationNodeParams, files, "allocation", [f"allocation.{x}" for x in alloc_sets])
+    nm, al = Nmpc(npar), Allocator(with_idle(apar))     # healthy flight, as the allocation node
     ekf = HealthEkf(P.load(FaultNodeParams, files, "fault", [f"fault.{x}" for x in sets]))
     w_hover = float(cfg.vehicle.propulsion.omega_from_thrust(cfg.vehicle.hover_thrust_n / 6))
     plant.set_state(r_WB=[0.0, 0.0, 2.0], omega=np.full(6, w_hover), on_ground=False)   # in flight, spun up
@@ -102,8 +103,9 @@ def main(argv=None) -> int:
     ap.add_argument("--gust", type=float, default=0.8, help="gust sigma [m/s]")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--set", action="append", default=[], metavar="key=value", help="fault-EKF parameter override")
+    ap.add_argument("--alloc-set", action="append", default=[], metavar="key=value", help="allocation parameter override")
     a = ap.parse_args(argv)
-    res = run(a.minutes, a.seed, a.gust, progress=None if a.json else (lambda s: print(s, flush=True)), sets=a.set)
+    res = run(a.minutes, a.seed, a.gust, progress=None if a.json else (lambda s: print(s, flush=True)), sets=a.set, alloc_sets=a.alloc_set)
     print(json.dumps(res) if a.json else json.dumps(res, indent=2))
     return 0 if res["false_alarms"] == 0 and not res["crashed"] else 1
 
