@@ -14,3 +14,6 @@ processes:
     nodes:
       - {name: mpc, class: "safemav.mpc.node:MpcNode"}
       - {name: mission, class: "safemav.mission.node:MissionNode"}
+  - name: record
+    nodes:
+      - {name: recorder, class: "safemav.record.node:RecorderNode"}

@@ -259,6 +259,7 @@ def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
     m.update(tracking(series, t0=settle))
     m.update(solver(series, "nmpc"))
     m.update(solver(series, "alloc"))
+    m.update(solver(series, "mpc"))
     m.update(fault(series, sc))
     m.update(step(series, sc))
     if sc.get("end_state") == "Landed":
@@ -268,7 +269,6 @@ def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
         m["hover_rmse_m"] = tr.get("position_rmse_m")
     if kind == "aabm":
         m.update(aabm(series, sc))
-        m.update(solver(series, "mpc"))
     m["mission_states"] = [s for _, s, _ in series["mission"]]
     m["events"] = [f"{t:.2f}s {n}: {msg}" for t, n, lvl, msg in series["events"]][:50]
     m["passed"] = _passed(kind, m, sc)

@@ -35,8 +35,8 @@ class Supervisor:
         self.mission_state = ""
         self.mission_reason = ""
         self._state_since = 0.0
-        self.s = {k: [] for k in ("gt", "ref", "health", "nmpc", "alloc", "mission", "events", "fcu", "motors",
-                                  "odom")}
+        self.s = {k: [] for k in ("gt", "ref", "health", "nmpc", "alloc", "mpc", "mission", "events", "fcu",
+                                  "motors", "odom")}
         self._last_gt = None
         self._last_ref = None
         n = self.node
@@ -47,6 +47,7 @@ class Supervisor:
         n.create_subscription(MotorHealth, T.MOTOR_HEALTH, self._on_health, QOS_STREAM)
         n.create_subscription(SolverStats, T.NMPC_STATS, lambda m: self._on_stats("nmpc", m), QOS_STREAM)
         n.create_subscription(SolverStats, T.ALLOCATION_STATS, lambda m: self._on_stats("alloc", m), QOS_STREAM)
+        n.create_subscription(SolverStats, T.MPC_STATS, lambda m: self._on_stats("mpc", m), QOS_STREAM)
         n.create_subscription(MissionState, T.MISSION_STATE, self._on_mission, QOS_LATCHED)
         n.create_subscription(DiagnosticArray, T.DIAGNOSTICS, self._on_diag, 100)
         n.create_subscription(FcuState, T.FCU_STATE, self._on_fcu, QOS_LATCHED)
