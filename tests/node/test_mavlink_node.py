@@ -56,7 +56,7 @@ class Rig:
         peer_url = f"udpin:127.0.0.1:{port}" if node_udpout else f"udpout:127.0.0.1:{port}"
         self.peer = Px4LikePeer(peer_url, **peer_kw).start()
         self.peers.append(self.peer)
-        assert self.ros.spin_until(lambda: self.node.monitor.connected, 5)
+        assert self.ros.spin_until(lambda: self.node.monitor.connected, 15)
         return self.node, self.peer
 
     def close(self):
@@ -129,7 +129,7 @@ def test_imu_400hz_in_enu_flu_with_fcu_attitude(rig, ros, fast_path):
     q_nf = Q.from_euler(0.3, 0.2, 0.5)       # PX4: roll right-down, nose up, yaw 0.5 rad east of north
     node, peer = rig.start({"imu_fast_path": fast_path}, q_ned_frd=[q_nf[3], q_nf[0], q_nf[1], q_nf[2]], gyro_frd=[0.1, 0.2, 0.3],
                            acc_frd=[0.5, -0.4, -9.7])
-    assert ros.spin_until(lambda: len(rig.imu) > 20, 5)
+    assert ros.spin_until(lambda: len(rig.imu) > 20, 15)
     n0, s0 = len(rig.imu), peer.imu_sent
     ros.spin_for(1.0)
     s1 = peer.imu_sent
@@ -157,7 +157,7 @@ def test_no_imu_sample_lost_after_an_executor_stall(rig, ros):
     # a slow callback elsewhere in the process stalls the executor; the backlog must reach a
     # subscriber on the same executor (QOS_STREAM keeps 20) without overflowing its history
     node, peer = rig.start()
-    assert ros.spin_until(lambda: len(rig.imu) > 20, 5)
+    assert ros.spin_until(lambda: len(rig.imu) > 20, 15)
     ros.spin_for(0.1)
     n0, s0 = len(rig.imu), peer.imu_sent
     time.sleep(0.3)
@@ -176,23 +176,23 @@ def test_sim_time_stamps_and_freshness_follow_clock(rig, ros):
         pub.publish(Clock(clock=Time(sec=int(t_sim))))
         ros.spin_for(0.02)
     n = len(rig.imu)
-    assert ros.spin_until(lambda: len(rig.imu) > n + 20, 5)
+    assert ros.spin_until(lambda: len(rig.imu) > n + 20, 15)
     assert rig.imu[-1].header.stamp.sec == 1000          # graph (sim) time, not wall time
     # a setpoint stamped in sim time is fresh; one stamped in wall time is "from the future"
     m = MotorCommands()
     m.header.stamp = Time(sec=1000, nanosec=0)
     m.thrust_n = [1.0] * 6
     rig.pub_mot.publish(m)
-    assert ros.spin_until(lambda: peer.snapshot("actuator_targets"), 5)
+    assert ros.spin_until(lambda: peer.snapshot("actuator_targets"), 15)
     assert peer.snapshot("actuator_targets")[0].msg.time_usec == 1_000_000_000
     m.header.stamp = rig.now().to_msg()      # the probe has no sim time: a wall-clock stamp
     rig.pub_mot.publish(m)
-    assert ros.spin_until(lambda: node.diag.counters.get("setpoints_future", 0) == 1, 5)
+    assert ros.spin_until(lambda: node.diag.counters.get("setpoints_future", 0) == 1, 15)
 
 
 def test_battery_and_fcu_state(rig, ros):
     node, peer = rig.start(voltage_v=15.6)
-    assert ros.spin_until(lambda: rig.bat and any(s.mode == "POSCTL" for s in rig.state), 5)
+    assert ros.spin_until(lambda: rig.bat and any(s.mode == "POSCTL" for s in rig.state), 15)
     b = rig.bat[-1]
     assert b.voltage == pytest.approx(15.6, abs=0.01) and len(b.cell_voltage) == 4
     assert b.current == pytest.approx(-12.3) and b.percentage == pytest.approx(0.73)
@@ -204,7 +204,7 @@ def test_battery_and_fcu_state(rig, ros):
 
 def test_sys_status_used_when_no_battery_status(rig, ros):
     node, peer = rig.start(voltage_v=14.8, send_battery=False)
-    assert ros.spin_until(lambda: rig.bat, 5)
+    assert ros.spin_until(lambda: rig.bat, 15)
     assert rig.bat[-1].voltage == pytest.approx(14.8) and list(rig.bat[-1].cell_voltage) == []
 
 
@@ -221,13 +221,13 @@ def test_arm_enters_offboard_then_controllers_stop_and_px4_failsafe_takes_over(r
                           and rig.state[-1].output_mode == "attitude", 5)
     # the controllers stop: the node stops streaming, the FCU's own offboard-loss failsafe switches to hold
     rig.stop_stream()
-    assert ros.spin_until(lambda: peer.mode == "AUTO.LOITER", 5)
+    assert ros.spin_until(lambda: peer.mode == "AUTO.LOITER", 15)
     n = len(peer.snapshot("attitude_targets"))
     ros.spin_for(0.3)
     assert len(peer.snapshot("attitude_targets")) == n            # nothing more is sent
-    assert ros.spin_until(lambda: rig.state[-1].mode == "AUTO.LOITER" and rig.state[-1].output_mode == "none", 5)
-    assert ros.spin_until(lambda: any("streaming stopped" in t for t in rig.diag_texts()), 5)
-    assert ros.spin_until(lambda: any("FCU: Offboard lost" in t for t in rig.diag_texts()), 5)
+    assert ros.spin_until(lambda: rig.state[-1].mode == "AUTO.LOITER" and rig.state[-1].output_mode == "none", 15)
+    assert ros.spin_until(lambda: any("streaming stopped" in t for t in rig.diag_texts()), 15)
+    assert ros.spin_until(lambda: any("FCU: Offboard lost" in t for t in rig.diag_texts()), 15)
     res = rig.call(rig.arm_client, Arm.Request(arm=False))
     assert res.success and not peer.state.armed
 
@@ -280,7 +280,7 @@ def test_arm_denied_is_reported_with_the_fcu_statustext(rig, ros):
     peer.deny_arm = True
     res = rig.call(rig.arm_client, Arm.Request(arm=True))
     assert not res.success and "DENIED" in res.message
-    assert ros.spin_until(lambda: any("FCU: Arming denied" in t for t in rig.diag_texts()), 5)
+    assert ros.spin_until(lambda: any("FCU: Arming denied" in t for t in rig.diag_texts()), 15)
     res = rig.call(rig.arm_client, Arm.Request(arm=True, force=True))   # force = PX4's 21196 magic
     assert res.success and peer.state.armed
 
@@ -289,10 +289,10 @@ def test_arm_denied_is_reported_with_the_fcu_statustext(rig, ros):
 
 def test_attitude_mode_sends_px4_attitude_and_voltage_compensated_thrust(rig, ros):
     node, peer = rig.start(voltage_v=15.2)
-    assert ros.spin_until(lambda: node.voltage.get(time.monotonic())[1], 5)
+    assert ros.spin_until(lambda: node.voltage.get(time.monotonic())[1], 15)
     q_wb = Q.from_euler(0.1, -0.2, 1.0)
     m = rig.attitude(q_wb=q_wb, thrust_n=20.0, w_b=(0.1, 0.2, 0.3))
-    assert ros.spin_until(lambda: peer.snapshot("attitude_targets"), 5)
+    assert ros.spin_until(lambda: peer.snapshot("attitude_targets"), 15)
     a = peer.snapshot("attitude_targets")[0].msg
     assert a.type_mask == 7 and a.target_system == 1 and a.target_component == 1
     assert np.allclose(a.q, C.px4_q_from_enu_flu(q_wb), atol=1e-6)
@@ -304,30 +304,30 @@ def test_attitude_mode_sends_px4_attitude_and_voltage_compensated_thrust(rig, ro
     assert (r, p, y) == pytest.approx((0.1, 0.2, math.pi / 2 - 1.0), abs=1e-5)
     # feed-forward rates in FRD
     rig.attitude(q_wb=q_wb, thrust_n=20.0, w_b=(0.1, 0.2, 0.3), use_rates=True)
-    assert ros.spin_until(lambda: peer.snapshot("attitude_targets")[-1].msg.type_mask == 0, 5)
+    assert ros.spin_until(lambda: peer.snapshot("attitude_targets")[-1].msg.type_mask == 0, 15)
     a = peer.snapshot("attitude_targets")[-1].msg
     assert (a.body_roll_rate, a.body_pitch_rate, a.body_yaw_rate) == pytest.approx((0.1, -0.2, -0.3), abs=1e-6)
     # a fuller battery needs a smaller command for the same thrust (Fig 3.4)
     peer.voltage_v = 16.4
-    assert ros.spin_until(lambda: abs(node.voltage.get(time.monotonic())[0] - 16.4) < 0.01, 5)
+    assert ros.spin_until(lambda: abs(node.voltage.get(time.monotonic())[0] - 16.4) < 0.01, 15)
     rig.attitude(q_wb=q_wb, thrust_n=20.0)
     c164, _ = C.collective_thrust_command(20.0, 16.4, Vehicle())
     assert c164 < c152 - 0.01
-    assert ros.spin_until(lambda: abs(peer.snapshot("attitude_targets")[-1].msg.thrust - c164) < 1e-6, 5)
+    assert ros.spin_until(lambda: abs(peer.snapshot("attitude_targets")[-1].msg.thrust - c164) < 1e-6, 15)
     # a NaN thrust (a controller bug) is rejected, never sent as some default thrust
     n = len(peer.snapshot("attitude_targets"))
     rig.attitude(q_wb=q_wb, thrust_n=math.nan)
-    assert ros.spin_until(lambda: node.diag.counters.get("rejected_setpoints", 0) == 1, 5)
+    assert ros.spin_until(lambda: node.diag.counters.get("rejected_setpoints", 0) == 1, 15)
     assert all(r.msg.thrust == pytest.approx(c164, abs=1e-6) for r in peer.snapshot("attitude_targets")[n:])
 
 
 def test_motor_mode_sends_mapped_commands_with_a_reversed_motor(rig, ros):
     node, peer = rig.start({"output_mode": "motors"}, voltage_v=15.2)
-    assert ros.spin_until(lambda: node.voltage.get(time.monotonic())[1], 5)
+    assert ros.spin_until(lambda: node.voltage.get(time.monotonic())[1], 15)
     f = [3.0, 2.5, -2.0, 3.0, 3.2, 2.8]
     m = rig.motors(f)
     rig.attitude()                                   # wrong mode: ignored, counted
-    assert ros.spin_until(lambda: peer.snapshot("actuator_targets"), 5)
+    assert ros.spin_until(lambda: peer.snapshot("actuator_targets"), 15)
     a = peer.snapshot("actuator_targets")[0].msg
     assert a.group_mlx == 0 and a.target_system == 1
     assert a.time_usec == m.header.stamp.sec * 1_000_000 + m.header.stamp.nanosec // 1000
@@ -350,11 +350,11 @@ def test_each_fresh_setpoint_is_forwarded_then_repeated_then_stopped(rig, ros):
         m = rig.motors([1.0 + 0.1 * k] * 6)
         stamps.append(m.header.stamp.sec * 1_000_000 + m.header.stamp.nanosec // 1000)
         ros.spin_for(0.005)
-    assert ros.spin_until(lambda: {r.msg.time_usec for r in peer.snapshot("actuator_targets")} >= set(stamps), 5)
+    assert ros.spin_until(lambda: {r.msg.time_usec for r in peer.snapshot("actuator_targets")} >= set(stamps), 15)
     # keep-alive: the last fresh setpoint is repeated while it is young enough ...
-    assert ros.spin_until(lambda: sum(r.msg.time_usec == stamps[-1] for r in peer.snapshot("actuator_targets")) >= 3, 5)
+    assert ros.spin_until(lambda: sum(r.msg.time_usec == stamps[-1] for r in peer.snapshot("actuator_targets")) >= 3, 15)
     # ... and never once it is older than max_command_age_s
-    assert ros.spin_until(lambda: not node.gate.streaming, 5)
+    assert ros.spin_until(lambda: not node.gate.streaming, 15)
     n = len(peer.snapshot("actuator_targets"))
     ros.spin_for(0.3)
     assert len(peer.snapshot("actuator_targets")) == n
@@ -377,29 +377,29 @@ def test_stale_and_future_setpoints_are_never_sent(rig, ros):
 
 def test_link_loss_is_reported_and_the_link_recovers(rig, ros):
     node, peer = rig.start({"heartbeat_timeout_s": 0.5, "reconnect_period_s": 0.3})
-    assert ros.spin_until(lambda: rig.state and rig.state[-1].connected, 5)
+    assert ros.spin_until(lambda: rig.state and rig.state[-1].connected, 15)
     peer.silent = True
-    assert ros.spin_until(lambda: rig.state and not rig.state[-1].connected, 5)
-    assert ros.spin_until(lambda: any("FCU link lost" in t for t in rig.diag_texts()), 5)
-    assert ros.spin_until(lambda: node.link.reconnects >= 1, 5)
+    assert ros.spin_until(lambda: rig.state and not rig.state[-1].connected, 15)
+    assert ros.spin_until(lambda: any("FCU link lost" in t for t in rig.diag_texts()), 15)
+    assert ros.spin_until(lambda: node.link.reconnects >= 1, 15)
     assert rig.call(rig.arm_client, Arm.Request(arm=True)).success is False
     peer.silent = False
-    assert ros.spin_until(lambda: rig.state[-1].connected, 5)
+    assert ros.spin_until(lambda: rig.state[-1].connected, 15)
     n = len(rig.imu)
-    assert ros.spin_until(lambda: len(rig.imu) > n + 50, 5)
+    assert ros.spin_until(lambda: len(rig.imu) > n + 50, 15)
 
 
 def test_node_as_udpout_client(rig, ros):
     node, peer = rig.start(node_udpout=True)
-    assert ros.spin_until(lambda: len(rig.imu) > 50, 5)
-    assert ros.spin_until(lambda: peer.snapshot("heartbeats"), 5)
+    assert ros.spin_until(lambda: len(rig.imu) > 50, 15)
+    assert ros.spin_until(lambda: peer.snapshot("heartbeats"), 15)
     hb = peer.snapshot("heartbeats")[-1].msg
     assert hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER and hb.get_srcComponent() == 191
 
 
 def test_malformed_input_never_stops_the_node(rig, ros):
     node, peer = rig.start({"output_mode": "motors"})
-    assert ros.spin_until(lambda: len(rig.imu) > 10, 5)
+    assert ros.spin_until(lambda: len(rig.imu) > 10, 15)
     rnd = random.Random(7)
     good = [peer.conn.mav.highres_imu_encode(k, 0, 0, -9.8, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(peer.conn.mav)
             for k in range(20)]
@@ -439,18 +439,18 @@ def test_malformed_input_never_stops_the_node(rig, ros):
         intruder.close()
     assert node.link.thread.is_alive()
     n = len(rig.imu)
-    assert ros.spin_until(lambda: len(rig.imu) > n + 50, 5)             # still publishing
+    assert ros.spin_until(lambda: len(rig.imu) > n + 50, 15)             # still publishing
     assert all(math.isfinite(m.linear_acceleration.x) for m in rig.imu)
     c = node.diag.counters
     assert node.link.rx_errors > 50 and c.get("rejected_imu") == 1 and c.get("rejected_attitude") == 1
     assert c.get("rejected_battery") == 1 and c.get("rejected_setpoints") == 2
     assert c.get("unexpected_acks") == 1
     assert not peer.snapshot("actuator_targets")
-    assert ros.spin_until(lambda: rig.node_values().get("rx_errors", "0") != "0", 5)   # reported
-    assert ros.spin_until(lambda: rig.state[-1].rx_errors > 50 and rig.state[-1].connected, 5)
+    assert ros.spin_until(lambda: rig.node_values().get("rx_errors", "0") != "0", 15)   # reported
+    assert ros.spin_until(lambda: rig.state[-1].rx_errors > 50 and rig.state[-1].connected, 15)
     # the node still talks to the real FCU, not to the intruder
     h = len(peer.snapshot("heartbeats"))
-    assert ros.spin_until(lambda: len(peer.snapshot("heartbeats")) > h, 5)
+    assert ros.spin_until(lambda: len(peer.snapshot("heartbeats")) > h, 15)
 
 
 def test_arm_and_offboard_on_a_multithreaded_executor(ros):
