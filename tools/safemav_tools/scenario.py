@@ -83,7 +83,8 @@ def run_scenario(args) -> int:
         node_names = {n["name"] for p in graph["processes"] for n in p.get("nodes", [])}
         auto = []
         if "sim" in node_names:
-            auto += [f"sim.seed={args.seed}", f"sim.lockstep={'false' if args.realtime else 'true'}"]
+            auto += [f"sim.seed={args.seed}", f"sim.lockstep={'false' if args.realtime else 'true'}",
+                     f"sim.realtime={'true' if args.realtime else 'false'}"]
         if "recorder" in node_names and not args.no_record:
             auto += [f"recorder.path={out / 'flight.mcap'}"]
         if real and "mavlink" in node_names:
