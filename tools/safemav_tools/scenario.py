@@ -101,6 +101,11 @@ def run_scenario(args) -> int:
     except (LaunchError, P.ParamError) as e:
         print(f"safemav: {e}", file=sys.stderr)
         return 2
+    # evaluate the fault that is really scheduled (a --set may have moved it to another motor or time)
+    for p in procs:
+        for n in p.nodes:
+            if n.name == "sim" and int(n.overrides.get("fault.motor", 0)) > 0:
+                sc["fault"] = {"motor": int(n.overrides["fault.motor"]), "at_s": float(n.overrides["fault.at_s"])}
 
     env = dict(os.environ)
     if "ROS_DOMAIN_ID" not in env:
