@@ -70,8 +70,8 @@ def test_udpin_receives_sends_heartbeats_and_counts_garbage():
         bad = bytearray(good)
         bad[12] ^= 0x40
         fcu.write(bytes(bad))
+        fcu.write(good[:10])        # before the random bytes: random bytes ahead of it may hide its header
         fcu.write(os.urandom(300))
-        fcu.write(good[:10])
         assert wait(lambda: link.rx_errors >= 1)
         fcu.mav.highres_imu_send(2, 0, 0, -9.81, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         assert wait(lambda: "HIGHRES_IMU" in sink.types())
