@@ -211,7 +211,11 @@ class MavLink:
         if now - self.t_open < self.reconnect_period:
             return False
         if self.conn is None or self.reconnect_requested:
-            return True
+            return True                   # no socket yet, or an I/O error on it
+        if self.url.startswith("udpout:"):
+            # UDP has no connection to lose, and a new socket means a new source port that the FCU has
+            # never heard of (its replies would go to the old one): keep the socket, keep sending
+            return False
         last = self.t_last_target_rx
         return last is None or now - last > max(self.link_timeout, self.reconnect_period)
 
