@@ -177,6 +177,12 @@ def test_recover_keeps_every_complete_chunk_at_any_cut(tmp_path):
         assert len(got) == res.messages >= last  # more bytes never recover fewer messages
         last = res.messages
         assert _decoded(got) == _expected(order[:len(got)])
+        if not res.complete and res.bytes_read < cut:
+            # cut again exactly at the last whole record: nothing is unreadable, yet the file is
+            # still incomplete and must say so
+            src.write_bytes(data[:res.bytes_read])
+            again = recover(src, tmp_path / "cut_rec2.mcap")
+            assert not again.complete and "no footer" in again.error and again.messages == res.messages
     assert last > 0.9 * len(order)
     # corrupt bytes in the middle: everything before the bad chunk survives
     bad = bytearray(data)

@@ -361,8 +361,11 @@ def scan(data: bytes):
             error = f"corrupt record (opcode 0x{op:02x}) at byte {pos + end - len(body) - 9}: {e}"
             break
         good_end = pos + end
-    if not complete and not error and good_end < len(data):
-        error = f"truncated record at byte {good_end} ({len(data) - good_end} bytes unreadable)"
+    if not complete and not error:
+        if good_end < len(data):
+            error = f"truncated record at byte {good_end} ({len(data) - good_end} bytes unreadable)"
+        else:  # the cut fell exactly between two records: nothing unreadable, but no footer either
+            error = f"no footer: the file ends after a whole record at byte {good_end} (recording was cut)"
     yield "end", (good_end, complete, bad, error)
 
 
