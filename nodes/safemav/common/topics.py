@@ -23,6 +23,15 @@ MISSION_STATE = "/mission/state"          # safemav_interfaces/MissionState, 10 
 TARGET = "/target"                        # safemav_interfaces/TargetState, 20 Hz
 CAMERA_IMAGE = "/camera/image"            # sensor_msgs/Image, 20 Hz, camera frame
 ARM_COMMAND = "/arm/command"              # safemav_interfaces/ArmCommand, 100 Hz
+ARM_JOINT_STATES = "/arm/joint_states"    # sensor_msgs/JointState, 100 Hz, measured servo angles
+ARM_FORCE = "/arm/force"                  # geometry_msgs/WrenchStamped, 100 Hz, force sensor: force.z = contact force along the pen
+ARM_EE_REFERENCE = "/arm/reference/end_effector"  # geometry_msgs/PointStamped, 100 Hz, world: r_WE^r
+ARM_MAV_REFERENCE = "/arm/reference/mav"  # geometry_msgs/PointStamped, 100 Hz, world: r_WB^r (eq 5.12)
+ARM_FORCE_REFERENCE = "/arm/reference/force"  # geometry_msgs/WrenchStamped, 100 Hz: force.z = f_c^r
+ARM_SURFACE = "/arm/surface"              # geometry_msgs/PoseStamped, latched, world -> contact frame T (T_WT)
+ARM_STATS = "/arm/stats"                  # safemav_interfaces/SolverStats, 100 Hz (hybrid NMPC)
+GROUND_TRUTH_END_EFFECTOR = "/ground_truth/end_effector"  # geometry_msgs/PointStamped, 100 Hz, world, sim only
+GROUND_TRUTH_CONTACT = "/ground_truth/contact_force"  # geometry_msgs/WrenchStamped, world, wall on pen, sim only
 GROUND_TRUTH = "/ground_truth/odometry"   # nav_msgs/Odometry, 100 Hz, sim only, evaluation only
 GROUND_TRUTH_MOTORS = "/ground_truth/motors"  # safemav_interfaces/MotorCommands (actual thrusts), sim only
 DIAGNOSTICS = "/diagnostics"              # diagnostic_msgs/DiagnosticArray, 1 Hz per node + on events

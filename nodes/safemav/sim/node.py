@@ -24,6 +24,7 @@ from safemav.common.params import param, section
 from safemav.common.rosconv import fill_odometry
 from safemav.common.rosnode import QOS_STREAM, SafemavNode, WARN, run_node, s_to_stamp
 
+from .arm import SimArm, SimArmParams
 from .core import Plant
 from .emulator import EmulatorParams, Px4Emulator, TickInfo
 from .schema import SimConfig
@@ -47,6 +48,7 @@ class SimNodeParams(SimConfig):
     emulator: EmulatorParams = section(EmulatorParams)
     fault: FaultSchedule = section(FaultSchedule)
     mocap_dropout: MocapDropout = section(MocapDropout)
+    arm: SimArmParams = section(SimArmParams)
     seed: int = param(1, lo=0, doc="seed of every random process of the run")
     lockstep: bool = param(True, doc="advance only when the last tick's commands arrived (with a timeout)")
     realtime: bool = param(False, doc="follow the wall clock")
@@ -83,6 +85,9 @@ class SimNode(SafemavNode):
         if p.fault.motor > 0:
             self.emu.inject_fault(p.fault.motor - 1, p.fault.efficiency, p.fault.at_s)
             self.diag.set("scheduled_fault", f"motor {p.fault.motor} -> {p.fault.efficiency} at {p.fault.at_s} s")
+        self.arm = None
+        if p.arm.enabled:
+            self._init_arm(p.arm, ep.tick_s)
         self._publish_clock(self.plant.t)
         self.emu.start()
         self.diag.status(0, f"running, emulator on udp {self.emu.port}")
@@ -103,6 +108,8 @@ class SimNode(SafemavNode):
             o.x, o.y, o.z, o.w = (float(x) for x in info.mocap.q_WV)
             self.mocap_pub.publish(m)
         self._n += 1
+        if self.arm is not None:
+            self._arm_tick(info, stamp)
         if self._n % self.p.truth_every == 0:
             tr = info.truth
             fill_odometry(self._odom, stamp, tr.r_WB, tr.q_WB, tr.v_WB, tr.w_B)
@@ -123,6 +130,52 @@ class SimNode(SafemavNode):
             self.diag.set("fcu_mode", info.mode)
         if info.truth.crashed:
             self.diag.status(2, "vehicle crashed")
+
+    # ------------------------------------------------------------------ the delta arm (aerial writing)
+    def _init_arm(self, ap: SimArmParams, tick_s: float) -> None:
+        from geometry_msgs.msg import PointStamped, WrenchStamped
+        from safemav_interfaces.msg import ArmCommand
+        from sensor_msgs.msg import JointState
+        self.arm = SimArm(ap)
+        self._arm_dt = tick_s
+        self._arm_joint_pub = self.create_publisher(JointState, T.ARM_JOINT_STATES, QOS_STREAM)
+        self._arm_force_pub = self.create_publisher(WrenchStamped, T.ARM_FORCE, QOS_STREAM)
+        self._arm_ee_pub = self.create_publisher(PointStamped, T.GROUND_TRUTH_END_EFFECTOR, QOS_STREAM)
+        self._arm_fc_pub = self.create_publisher(WrenchStamped, T.GROUND_TRUTH_CONTACT, QOS_STREAM)
+        self._arm_msgs = (JointState, WrenchStamped, PointStamped)
+        self.create_subscription(ArmCommand, T.ARM_COMMAND, self._on_arm_command, QOS_STREAM)
+        self.diag.set("arm", "simulated (servo lag, pen spring k_s %.2f N/m)" % ap.k_s)
+
+    def _on_arm_command(self, m) -> None:
+        if not self.arm.command(list(m.joint_angles_rad)):
+            self.diag.count("rejected_arm_commands")
+
+    def _arm_tick(self, info: TickInfo, stamp) -> None:
+        tr = info.truth
+        o = self.arm.step(self._arm_dt, tr.r_WB, tr.q_WB, tr.v_WB, tr.w_B)
+        self.plant.set_external_wrench(o.F_W, o.M_B)     # acts during the next tick
+        JointState, WrenchStamped, PointStamped = self._arm_msgs
+        js = JointState()
+        js.header.stamp = stamp
+        js.name = ["theta1", "theta2", "theta3"]
+        js.position = [float(x) for x in o.theta]
+        self._arm_joint_pub.publish(js)
+        fm = WrenchStamped()
+        fm.header.stamp = stamp
+        fm.header.frame_id = "end_effector"
+        fm.wrench.force.z = float(o.force_meas)
+        self._arm_force_pub.publish(fm)
+        pe = PointStamped()
+        pe.header.stamp = stamp
+        pe.header.frame_id = T.WORLD_FRAME
+        pe.point.x, pe.point.y, pe.point.z = (float(x) for x in o.r_WE)
+        self._arm_ee_pub.publish(pe)
+        fc = WrenchStamped()
+        fc.header.stamp = stamp
+        fc.header.frame_id = T.WORLD_FRAME
+        fc.wrench.force.x, fc.wrench.force.y, fc.wrench.force.z = (float(x) for x in o.F_W)
+        fc.wrench.torque.z = float(o.f_c)           # normal contact force magnitude (evaluation)
+        self._arm_fc_pub.publish(fc)
 
     def _publish_clock(self, t: float) -> None:
         c = Clock()
