@@ -157,6 +157,7 @@ class Plant:
         self._r_BS = np.asarray(imu.r_BS_m, dtype=float)
         self._C_SB = quat.to_matrix(quat.normalize(np.asarray(imu.q_BS, dtype=float))).T
         self._imu_offset = bool(np.any(self._r_BS != 0.0) or np.any(np.asarray(imu.q_BS) != [0, 0, 0, 1]))
+        self.contact = None     # optional extra contact after every step (safemav.sim.platform.PlatformContact)
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -257,6 +258,8 @@ class Plant:
             self._noise_i = 0
         K.step(self._S, self._P, c, self._noise[self._noise_i], dt)
         self._noise_i += 1
+        if self.contact is not None:
+            self.contact.after_step(self._S)
         self._after_step(dt)
 
     def step_n(self, dt: float, cmd, n: int) -> None:
@@ -265,6 +268,10 @@ class Plant:
         if c.shape != (6,):
             raise ValueError(f"cmd must have shape (6,), got {c.shape}")
         n = int(n)
+        if self.contact is not None:      # the extra contact is checked after every single step
+            for _ in range(n):
+                self.step(dt, c)
+            return
         mocap_on = self.params.mocap.enabled
         while n > 0:
             # run in chunks that end at the next fault time or mocap sample

@@ -27,6 +27,7 @@ from safemav.common.rosnode import QOS_STREAM, SafemavNode, WARN, run_node, s_to
 from .arm import SimArm, SimArmParams
 from .core import Plant
 from .emulator import EmulatorParams, Px4Emulator, TickInfo
+from .platform import PlatformContact, PlatformParams
 from .schema import SimConfig
 
 
@@ -48,6 +49,7 @@ class SimNodeParams(SimConfig):
     emulator: EmulatorParams = section(EmulatorParams)
     fault: FaultSchedule = section(FaultSchedule)
     mocap_dropout: MocapDropout = section(MocapDropout)
+    platform: PlatformParams = section(PlatformParams)   # moving-platform contact (landing), default off
     arm: SimArmParams = section(SimArmParams)
     seed: int = param(1, lo=0, doc="seed of every random process of the run")
     lockstep: bool = param(True, doc="advance only when the last tick's commands arrived (with a timeout)")
@@ -66,6 +68,11 @@ class SimNode(SafemavNode):
         super().__init__("sim", overrides=overrides, **kwargs)
         p = self.p
         self.plant = Plant(p.vehicle, p.plant, seed=p.seed)
+        if p.platform.enabled:
+            g = p.plant.ground
+            import dataclasses as _dc   # the deck follows the run's seed (as the camera simulation does)
+            self.plant.contact = PlatformContact(_dc.replace(p.platform, seed=p.seed), g.gear_height_m,
+                                                 g.crash_speed_mps)
         import dataclasses
         ep = dataclasses.replace(p.emulator, lockstep=p.lockstep, realtime=p.realtime,
                                  max_speed_factor=p.speed_factor_unarmed)
