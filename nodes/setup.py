@@ -16,6 +16,7 @@ NODES = {
     "mpc_node": "safemav.mpc.node:main",
     "recorder_node": "safemav.record.node:main",
     "tracker_node": "safemav.tracking.node:main",
+    "writing_node": "safemav.arm.node:main",
 }
 
 setup(

@@ -1,0 +1,20 @@
+description: aerial writing (thesis ch. 5) — hybrid MAV-arm NMPC + allocation (no reversal) through the MAVLink node and the emulator; simulated delta arm, spring pen and wall
+params: [vehicles/mav_arm.yaml, controllers/estimation.yaml, controllers/allocation.yaml, controllers/arm_nmpc.yaml]
+processes:
+  - name: sim
+    nodes:
+      - {name: sim, class: "safemav.sim.node:SimNode", params: [sim/default.yaml, sim/writing.yaml]}
+  - name: link
+    nodes:
+      - {name: mavlink, class: "safemav.mavlink.node:MavlinkNode", params: [link/sim.yaml]}
+  - name: estimation
+    nodes:
+      - {name: estimation, class: "safemav.estimation.node:EstimationNode"}
+  - name: control
+    nodes:
+      - {name: writing, class: "safemav.arm.node:ArmNmpcNode"}
+      - {name: allocation, class: "safemav.allocation.node:AllocationNode"}
+      - {name: mission, class: "safemav.mission.node:MissionNode", params: [missions/writing.yaml]}
+  - name: record
+    nodes:
+      - {name: recorder, class: "safemav.record.node:RecorderNode"}
