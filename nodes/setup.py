@@ -16,6 +16,7 @@ NODES = {
     "mpc_node": "safemav.mpc.node:main",
     "recorder_node": "safemav.record.node:main",
     "tracker_node": "safemav.tracking.node:main",
+    "camera_sim_node": "safemav.tracking.camsim:main",
     "writing_node": "safemav.arm.node:main",
 }
 

@@ -242,6 +242,192 @@ def plot_axis_box(series, sc: dict, out: Path) -> list[Path]:
     return [p1, p2]
 
 
+# ---------------------------------------------------------------- landing on a moving target (thesis 3.6)
+
+LANDING_STATES = ["Idle", "Arming", "TakeOff", "Waypoint", "Follow", "LandP1", "LandP2", "Landed"]
+
+
+def _world_v(rows_q, rows_v):
+    """Velocities given in the child frame (nav_msgs/Odometry twist) rotated to W."""
+    return np.array([quat.to_matrix(q) @ v for q, v in zip(rows_q, rows_v)]) if len(rows_q) else np.zeros((0, 3))
+
+
+def landing_frames(series) -> dict | None:
+    """MAV truth and the ground vehicle's true pose on the MAV's stamps (W), or None."""
+    gt, tg = series.get("gt", np.zeros((0, 1))), series.get("target_gt", np.zeros((0, 1)))
+    if len(gt) < 10 or len(tg) < 10 or tg.shape[1] < 11:
+        return None
+    t = gt[:, 0]
+    j = np.clip(np.searchsorted(tg[:, 0], t), 0, len(tg) - 1)
+    same = np.abs(tg[j, 0] - t) < 0.02
+    t, gt, j = t[same], gt[same], j[same]
+    r_B, v_B = gt[:, 1:4], _world_v(gt[:, 4:8], gt[:, 8:11])
+    r_T, q_T = tg[j, 1:4], tg[j, 4:8]
+    v_T = _world_v(q_T, tg[j, 8:11])
+    yaw_T = np.array([quat.yaw(q) for q in q_T])
+    tilt = np.degrees(np.arccos(np.clip(1 - 2 * (gt[:, 4] ** 2 + gt[:, 5] ** 2), -1, 1)))
+    d = r_B[:, :2] - r_T[:, :2]
+    c, s_ = np.cos(yaw_T), np.sin(yaw_T)
+    d_T = np.stack([c * d[:, 0] + s_ * d[:, 1], -s_ * d[:, 0] + c * d[:, 1]], axis=1)
+    return {"t": t, "r_B": r_B, "v_B": v_B, "r_T": r_T, "v_T": v_T, "yaw_T": yaw_T, "tilt_deg": tilt,
+            "e_xy": np.linalg.norm(d, axis=1), "d_T": d_T, "dz": r_B[:, 2] - r_T[:, 2]}
+
+
+def landing(series, sc: dict) -> dict:
+    """Success, e_xy at touchdown (MAV CoM vs pattern centre), touchdown speed and tilt, time from the
+    first detection (thesis 3.6.4, Table 3.1).  Touchdown: the first sample from which the MAV stays at
+    its resting height above the deck to the end of the run; success: then at rest on the deck
+    (relative speed < 0.1 m/s, inside the deck square) after a touchdown within the speed and tilt
+    limits, and the mission reached Landed."""
+    cfg = {"deck_size_m": 1.5, "max_touchdown_speed_mps": 3.0, "max_tilt_deg": 15.0, **(sc.get("landing") or {})}
+    out: dict = {"landing_success": False, "landing_e_xy_m": None}
+    states = [s for _, s, _ in series.get("mission", [])]
+    out["landing_mission_reached_landed"] = "Landed" in states
+    est = series.get("target_est", np.zeros((0, 1)))
+    t_det = None
+    if len(est) and est.shape[1] >= 8:
+        v = np.nonzero(est[:, 7] > 0.5)[0]
+        t_det = float(est[v[0], 0]) if len(v) else None
+    out["landing_first_detection_s"] = t_det
+    for t, st, _ in series.get("mission", []):
+        if st == "Follow":
+            out["landing_first_follow_s"] = float(t)
+            break
+    out["landing_target_losses"] = sum(1 for a, b in zip(states, states[1:]) if a in ("Follow", "LandP1") and b == "Waypoint")
+    F = landing_frames(series)
+    if F is None:
+        out["landing_failure"] = "no ground truth of the MAV or the target"
+        return out
+    t, dz, half = F["t"], F["dz"], 0.5 * cfg["deck_size_m"]
+    on_deck = (np.abs(F["d_T"]) <= half).all(axis=1)
+    tail = t >= t[-1] - 0.5
+    dz_rest = float(np.median(dz[tail]))
+    v_rel = np.linalg.norm(F["v_B"] - F["v_T"], axis=1)
+    at_rest_end = bool(on_deck[tail].all() and (v_rel[tail] < 0.1).all() and 0.0 < dz_rest < 1.0)
+    out["landing_at_rest_on_deck"] = at_rest_end
+    out["landing_final_height_above_ground_m"] = float(F["r_B"][-1, 2])
+    if not at_rest_end:
+        out["landing_failure"] = ("on the ground beside the vehicle" if F["r_B"][-1, 2] < 0.6 else
+                                  "not at rest on the deck at the end")
+        if len(est) and est.shape[1] >= 8 and est[:, 7].any():
+            out.update(_estimate_errors(series))
+        return out
+    resting = np.abs(dz - dz_rest) < 0.02
+    i = len(t) - 1
+    while i > 0 and resting[i - 1]:
+        i -= 1
+    k = max(0, i - 1)               # the last sample before contact
+    t_td = float(t[i])
+    out.update({"landing_touchdown_s": t_td, "landing_e_xy_m": float(F["e_xy"][i]),
+                "landing_touchdown_offset_T_m": [float(x) for x in F["d_T"][i]],
+                "landing_touchdown_speed_mps": float(v_rel[k]),
+                "landing_touchdown_vz_rel_mps": float(F["v_B"][k, 2] - F["v_T"][k, 2]),
+                "landing_touchdown_vxy_rel_mps": float(np.linalg.norm(F["v_B"][k, :2] - F["v_T"][k, :2])),
+                "landing_touchdown_tilt_deg": float(F["tilt_deg"][k]),
+                "landing_target_speed_mps": float(np.linalg.norm(F["v_T"][i, :2])),
+                "landing_time_from_first_detection_s": (t_td - t_det) if t_det is not None else None})
+    out.update(_estimate_errors(series))
+    ok = (out["landing_mission_reached_landed"] and out["landing_touchdown_speed_mps"] <= cfg["max_touchdown_speed_mps"]
+          and out["landing_touchdown_tilt_deg"] <= cfg["max_tilt_deg"])
+    out["landing_success"] = bool(ok)
+    if not ok:
+        out["landing_failure"] = "touchdown outside the speed/tilt limits or the mission did not reach Landed"
+    out["landing_within_thesis_45p8cm"] = bool(ok and out["landing_e_xy_m"] <= 0.458)
+    out["landing_within_goal_15cm"] = bool(ok and out["landing_e_xy_m"] <= 0.15)
+    return out
+
+
+def _estimate_errors(series) -> dict:
+    """Tracker estimate (valid frames) vs the true pattern centre at the image stamp."""
+    est, tg = series["target_est"], series.get("target_gt", np.zeros((0, 1)))
+    v = est[est[:, 7] > 0.5]
+    if not len(v) or len(tg) < 2:
+        return {}
+    rt = np.stack([np.interp(v[:, 0], tg[:, 0], tg[:, 1 + a]) for a in range(3)], axis=1)
+    e = np.linalg.norm(v[:, 1:4] - rt, axis=1)
+    return {"target_est_err_median_m": float(np.median(e)), "target_est_err_p95_m": float(np.percentile(e, 95)),
+            "target_est_frames_valid": int(len(v)), "target_est_frames": int(len(est))}
+
+
+def plot_landing(series, sc: dict, out: Path) -> list[Path]:
+    """Fig 3.11-3.14 style: trajectories of MAV and target (top view and 3D), distance / height above
+    the deck / speeds / state machine state over time, the tracker's estimate error."""
+    F = landing_frames(series)
+    if F is None:
+        return []
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    m = landing(series, sc)
+    t0 = m.get("landing_first_detection_s") or F["t"][0]
+    w = F["t"] >= t0 - 3.0
+    paths = []
+    fig, ax = plt.subplots(figsize=(7, 6))
+    ax.plot(F["r_T"][w, 0], F["r_T"][w, 1], label="target (truth)")
+    ax.plot(F["r_B"][w, 0], F["r_B"][w, 1], "--", label="MAV (truth)")
+    est = series.get("target_est", np.zeros((0, 1)))
+    if len(est) and est.shape[1] >= 8:
+        ev = est[(est[:, 7] > 0.5) & (est[:, 0] >= t0 - 3.0)]
+        ax.plot(ev[:, 1], ev[:, 2], ".", ms=2, label="target estimate")
+    if m.get("landing_touchdown_s") is not None:
+        i = int(np.searchsorted(F["t"], m["landing_touchdown_s"]))
+        ax.plot(*F["r_B"][i, :2], "kx", ms=10, label=f"touchdown, e_xy {100 * m['landing_e_xy_m']:.1f} cm")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8)
+    ax.set_title(f"{sc.get('_name', '')}: MAV and target from 3 s before the first detection", fontsize=9)
+    fig.tight_layout()
+    p = out / "landing_xy.png"
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    paths.append(p)
+    fig = plt.figure(figsize=(7, 6))
+    ax3 = fig.add_subplot(projection="3d")
+    ax3.plot(F["r_T"][w, 0], F["r_T"][w, 1], F["r_T"][w, 2], label="target")
+    ax3.plot(F["r_B"][w, 0], F["r_B"][w, 1], F["r_B"][w, 2], "--", label="MAV")
+    ax3.set_xlabel("x [m]"); ax3.set_ylabel("y [m]"); ax3.set_zlabel("z [m]")
+    ax3.legend(fontsize=8)
+    fig.tight_layout()
+    p = out / "landing_3d.png"
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    paths.append(p)
+    fig, axs = plt.subplots(5, 1, figsize=(9, 11), sharex=True)
+    axs[0].plot(F["t"], F["e_xy"])
+    axs[0].set_ylabel("horizontal dist. [m]")
+    axs[0].set_yscale("log")
+    axs[1].plot(F["t"], F["dz"])
+    axs[1].set_ylabel("z_B - z_T [m]")
+    axs[2].plot(F["t"], np.linalg.norm(F["v_B"][:, :2], axis=1), label="MAV")
+    axs[2].plot(F["t"], np.linalg.norm(F["v_T"][:, :2], axis=1), label="target")
+    axs[2].set_ylabel("speed [m/s]")
+    axs[2].legend(fontsize=8)
+    if len(est) and est.shape[1] >= 9:
+        axs[3].plot(est[:, 0], est[:, 8], ".", ms=2)
+    axs[3].set_ylabel("tracked keypoints")
+    ms = series.get("mission", [])
+    if ms:
+        ts = [x[0] for x in ms] + [F["t"][-1]]
+        idx = [LANDING_STATES.index(x[1]) if x[1] in LANDING_STATES else -1 for x in ms]
+        axs[4].step(ts, idx + [idx[-1]], where="post")
+    axs[4].set_yticks(range(len(LANDING_STATES)), LANDING_STATES, fontsize=8)
+    axs[4].set_ylabel("state (Fig 3.10)")
+    axs[4].set_xlabel("t [s]")
+    for a in axs:
+        if m.get("landing_first_detection_s") is not None:
+            a.axvline(m["landing_first_detection_s"], color="g", lw=0.7, ls=":")
+        if m.get("landing_touchdown_s") is not None:
+            a.axvline(m["landing_touchdown_s"], color="k", lw=0.7, ls="--")
+    axs[0].set_xlim(max(F["t"][0], t0 - 5.0), F["t"][-1])
+    fig.suptitle(f"{sc.get('_name', '')}: distance, height above the deck, speeds, tracker, state machine", fontsize=10)
+    fig.tight_layout()
+    p = out / "landing_time.png"
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    paths.append(p)
+    return paths
+
+
 def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
     gt = series["gt"]
     estimated = False
@@ -269,6 +455,10 @@ def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
         m["hover_rmse_m"] = tr.get("position_rmse_m")
     if kind == "aabm":
         m.update(aabm(series, sc))
+    if kind == "landing":
+        for k in ("landed", "final_altitude_m", "final_speed_mps"):   # the ground-landing check does not apply
+            m.pop(k, None)
+        m.update(landing(series, sc))
     m["mission_states"] = [s for _, s, _ in series["mission"]]
     m["events"] = [f"{t:.2f}s {n}: {msg}" for t, n, lvl, msg in series["events"]][:50]
     m["passed"] = _passed(kind, m, sc)
@@ -352,6 +542,8 @@ def plot(series, sc, out: Path) -> list[Path]:
         paths.append(p)
     if "axis_box" in (sc.get("plots") or []):
         paths += plot_axis_box(series, sc, out)
+    if "landing" in (sc.get("plots") or []):
+        paths += plot_landing(series, sc, out)
     return paths
 
 
@@ -370,7 +562,10 @@ SUMMARY_KEYS = ["simulated_s", "real_time_factor", "hover_rmse_m", "position_rms
                 "recovered", "recovery_time_s", "false_positives", "post_failure_position_rmse_m", "landed",
                 "nmpc_solve_median_ms", "nmpc_solve_p99_ms", "nmpc_deadline_misses", "nmpc_fallbacks",
                 "alloc_solve_median_ms", "alloc_solve_p99_ms", "aabm_max_abs_err_xyz_m", "aabm_rmse_xyz_m",
-                "aabm_max_axis_err_m", "mpc_solve_median_ms", "mpc_solve_p99_ms", "mpc_fallbacks"]
+                "aabm_max_axis_err_m", "mpc_solve_median_ms", "mpc_solve_p99_ms", "mpc_fallbacks",
+                "landing_success", "landing_e_xy_m", "landing_touchdown_speed_mps", "landing_touchdown_tilt_deg",
+                "landing_target_speed_mps", "landing_time_from_first_detection_s", "landing_target_losses",
+                "target_est_err_median_m", "landing_failure"]
 
 
 def print_summary(doc: dict, plots, mcap, out: Path) -> None:

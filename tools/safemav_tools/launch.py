@@ -85,6 +85,7 @@ def load_graph(name: str) -> dict:
 def resolve(graph: dict, extra_files=(), sets=(), mode: str = "file", use_sim_time: bool = False,
             only: set | None = None) -> list[ProcessSpec]:
     """Validate every node's parameters and return the processes to start."""
+    sets = link_sets(graph.get("links") or {}, sets)
     common = [resolve_file(f) for f in graph.get("params", [])]
     extra = [resolve_file(f) for f in extra_files]
     procs: list[ProcessSpec] = []
@@ -117,6 +118,18 @@ def resolve(graph: dict, extra_files=(), sets=(), mode: str = "file", use_sim_ti
     elif mode == "isolate":
         procs = [ProcessSpec(n.name, [n], use_sim_time) for p in procs for n in p.nodes]
     return procs
+
+
+def link_sets(links: dict, sets) -> list:
+    """A graph's ``links: {node.key: [other.key, ...]}``: a ``--set`` of the left key sets the right keys
+    to the same value too (one quantity that several nodes must agree on, e.g. the ground vehicle's
+    speed for the camera simulation and the simulator's platform contact)."""
+    out = list(sets)
+    for expr in sets:
+        lhs, eq, rhs = expr.partition("=")
+        for dst in (links.get(lhs.strip()) or []) if eq else []:
+            out.append(f"{dst}={rhs}")
+    return out
 
 
 class Launcher:

@@ -18,7 +18,7 @@ class Supervisor:
         from rclpy.parameter import Parameter
         from rosgraph_msgs.msg import Clock
         from safemav_interfaces.msg import (FcuState, MissionState, MotorCommands, MotorHealth,
-                                            SolverStats)
+                                            SolverStats, TargetState)
         from trajectory_msgs.msg import MultiDOFJointTrajectory
 
         from safemav.common import topics as T
@@ -36,7 +36,7 @@ class Supervisor:
         self.mission_reason = ""
         self._state_since = 0.0
         self.s = {k: [] for k in ("gt", "ref", "health", "nmpc", "alloc", "mpc", "mission", "events", "fcu",
-                                  "motors", "odom")}
+                                  "motors", "odom", "target_gt", "target_est")}
         self._last_gt = None
         self._last_ref = None
         n = self.node
@@ -52,6 +52,10 @@ class Supervisor:
         n.create_subscription(DiagnosticArray, T.DIAGNOSTICS, self._on_diag, 100)
         n.create_subscription(FcuState, T.FCU_STATE, self._on_fcu, QOS_LATCHED)
         n.create_subscription(MotorCommands, T.MOTOR_COMMANDS, self._on_motors, QOS_STREAM)
+        self._subscribe_arm(n, T, QOS_STREAM, QOS_LATCHED)
+        # landing on a moving target: the ground vehicle's true pose (camera simulation) and the tracker's estimate
+        n.create_subscription(Odometry, "/ground_truth/target", self._on_target_gt, QOS_STREAM)
+        n.create_subscription(TargetState, T.TARGET, self._on_target_est, QOS_STREAM)
         self._odom_n = 0
 
     # ------------------------------------------------------------------ callbacks
@@ -67,6 +71,44 @@ class Supervisor:
         row = (t, p.x, p.y, p.z, q.x, q.y, q.z, q.w, v.x, v.y, v.z)
         self._last_gt = row
         self.s["gt"].append(row)
+
+    def _on_target_gt(self, m):
+        p, q, v = m.pose.pose.position, m.pose.pose.orientation, m.twist.twist.linear
+        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        self.s["target_gt"].append((t, p.x, p.y, p.z, q.x, q.y, q.z, q.w, v.x, v.y, v.z))   # twist in T
+
+    def _on_target_est(self, m):
+        p, v = m.pose.position, m.velocity
+        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        self.s["target_est"].append((t, p.x, p.y, p.z, v.x, v.y, v.z, float(m.valid), float(m.tracked_keypoints),
+                                     m.time_since_detection_s))
+
+    def _subscribe_arm(self, n, T, qos, latched):
+        """Aerial writing (sim_writing graph): the arm's references, command, force and ground truth."""
+        from geometry_msgs.msg import PointStamped, PoseStamped, WrenchStamped
+        from safemav_interfaces.msg import ArmCommand
+
+        def st(m):
+            return m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+
+        def pt(key):
+            return lambda m: self.s[key].append((st(m), m.point.x, m.point.y, m.point.z))
+        for key in ("ee_gt", "contact_gt", "arm_force", "ee_ref", "mav_ref", "f_ref", "surface", "arm_cmd"):
+            self.s[key] = []
+        n.create_subscription(PointStamped, T.GROUND_TRUTH_END_EFFECTOR, pt("ee_gt"), qos)
+        n.create_subscription(PointStamped, T.ARM_EE_REFERENCE, pt("ee_ref"), qos)
+        n.create_subscription(PointStamped, T.ARM_MAV_REFERENCE, pt("mav_ref"), qos)
+        n.create_subscription(WrenchStamped, T.GROUND_TRUTH_CONTACT, lambda m: self.s["contact_gt"].append(
+            (st(m), m.wrench.force.x, m.wrench.force.y, m.wrench.force.z, m.wrench.torque.z)), qos)
+        n.create_subscription(WrenchStamped, T.ARM_FORCE, lambda m: self.s["arm_force"].append(
+            (st(m), m.wrench.force.z)), qos)
+        n.create_subscription(WrenchStamped, T.ARM_FORCE_REFERENCE, lambda m: self.s["f_ref"].append(
+            (st(m), m.wrench.force.z, m.wrench.torque.z, m.wrench.torque.x)), qos)
+        n.create_subscription(PoseStamped, T.ARM_SURFACE, lambda m: self.s["surface"].append(
+            (st(m), m.pose.position.x, m.pose.position.y, m.pose.position.z, m.pose.orientation.x,
+             m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w)), latched)
+        n.create_subscription(ArmCommand, T.ARM_COMMAND, lambda m: self.s["arm_cmd"].append(
+            (st(m), m.r_ae.x, m.r_ae.y, m.r_ae.z, *m.joint_angles_rad, float(m.contact), float(m.reprojected))), qos)
 
     def _on_odom(self, m):
         self._odom_n += 1

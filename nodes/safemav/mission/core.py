@@ -19,6 +19,8 @@ import numpy as np
 from safemav.common.params import param, section
 from safemav.common.vehicle import Vehicle
 
+from safemav.tracking.landing import LandingParams
+
 from .trajectory import Segment, Trajectory, polyline_path, waypoint_trajectory, wavy_print_path, wrap
 
 IDLE, ARMING, TAKEOFF, WAYPOINT, HOLD, LAND, LANDED, ABORT = (
@@ -29,7 +31,9 @@ FLYING = (TAKEOFF, WAYPOINT, HOLD, LAND, ABORT)
 @dataclass(frozen=True)
 class MissionParams:
     vehicle: Vehicle = section(Vehicle)
-    mission: str = param("waypoints", choices=["waypoints", "hover", "step", "path"])
+    mission: str = param("waypoints", choices=["waypoints", "hover", "step", "path", "landing"],
+                         doc="landing: the moving-target landing of thesis 3.6.3 (safemav.mission.landing)")
+    landing: LandingParams = section(LandingParams)
     auto_start: bool = param(True, doc="start by itself once the vehicle is connected")
     start_delay_s: float = param(1.0, lo=0, hi=600, unit="s")
     arm_timeout_s: float = param(10.0, gt=0, hi=120, unit="s")

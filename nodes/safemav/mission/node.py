@@ -6,7 +6,7 @@ import math
 import numpy as np
 from geometry_msgs.msg import Transform, Twist
 from nav_msgs.msg import Odometry
-from safemav_interfaces.msg import FcuState, MissionState
+from safemav_interfaces.msg import FcuState, MissionState, TargetState
 from sensor_msgs.msg import BatteryState
 from safemav_interfaces.srv import Arm, SetMissionMode
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
@@ -16,6 +16,7 @@ from safemav.common.rosnode import QOS_LATCHED, QOS_STREAM, SafemavNode, finite,
 from rclpy.duration import Duration
 
 from .core import Mission, MissionParams, VehicleView, preflight
+from .landing import LandingFlight, estimate_from_msg
 
 
 def reference_msg(ref, stamp, frame: str = T.WORLD_FRAME) -> MultiDOFJointTrajectory:
@@ -45,7 +46,7 @@ class MissionNode(SafemavNode):
 
     def __init__(self, overrides: dict | None = None, **kwargs):
         super().__init__("mission", overrides=overrides, **kwargs)
-        self.core = Mission(self.p)
+        self.core = LandingFlight(self.p) if self.p.mission == "landing" else Mission(self.p)
         self.view = None
         self.fcu = FcuState()
         self.ref_pub = self.create_publisher(MultiDOFJointTrajectory, T.REFERENCE, QOS_STREAM)
@@ -57,6 +58,8 @@ class MissionNode(SafemavNode):
         self.t_odom = None
         self.pos_std = float("inf")
         self._last_reason = ""
+        if self.p.mission == "landing":
+            self.create_subscription(TargetState, T.TARGET, self._on_target, QOS_STREAM)
         self.create_service(SetMissionMode, T.SRV_MISSION, self._on_command)
         self.arm_client = self.create_client(Arm, T.SRV_ARM)
         self._arm_future = None
@@ -77,6 +80,18 @@ class MissionNode(SafemavNode):
         c = m.pose.covariance
         var = max(c[0], c[7], c[14])
         self.pos_std = float(np.sqrt(var)) if np.isfinite(var) and var >= 0 else float("inf")
+
+    def _on_target(self, m: TargetState) -> None:
+        p, q, v = m.pose.position, m.pose.orientation, m.velocity
+        r, qq, vv = np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w]), np.array([v.x, v.y, v.z])
+        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        if not finite(r, qq, vv, [t]) or not np.isfinite(m.time_since_detection_s):
+            self.diag.count("rejected_target")
+            return
+        if self.core.target is not None and t < self.core.target.t:
+            self.diag.count("stale_target")
+            return
+        self.core.set_target(estimate_from_msg(m.valid, t, r, vv, qq, m.time_since_detection_s, m.tracked_keypoints))
 
     def _on_fcu(self, m: FcuState) -> None:
         self.fcu = m
