@@ -455,6 +455,9 @@ def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
         m["hover_rmse_m"] = tr.get("position_rmse_m")
     if kind == "aabm":
         m.update(aabm(series, sc))
+    if kind == "writing":
+        from . import eval_writing
+        m.update(eval_writing.metrics(series, sc))
     if kind == "landing":
         for k in ("landed", "final_altitude_m", "final_speed_mps"):   # the ground-landing check does not apply
             m.pop(k, None)
@@ -542,6 +545,9 @@ def plot(series, sc, out: Path) -> list[Path]:
         paths.append(p)
     if "axis_box" in (sc.get("plots") or []):
         paths += plot_axis_box(series, sc, out)
+    if sc.get("evaluate") == "writing":
+        from . import eval_writing
+        paths += eval_writing.plots(series, sc, out)
     if "landing" in (sc.get("plots") or []):
         paths += plot_landing(series, sc, out)
     return paths
@@ -566,6 +572,10 @@ SUMMARY_KEYS = ["simulated_s", "real_time_factor", "hover_rmse_m", "position_rms
                 "landing_success", "landing_e_xy_m", "landing_touchdown_speed_mps", "landing_touchdown_tilt_deg",
                 "landing_target_speed_mps", "landing_time_from_first_detection_s", "landing_target_losses",
                 "target_est_err_median_m", "landing_failure"]
+
+
+SUMMARY_KEYS += ["writing_text", "contact_s", "ee_max_abs_mm", "ee_p95_abs_mm", "mav_max_abs_mm", "force_max_abs_err_n",
+                 "force_rmse_n", "contact_lost_fraction", "visual_mean_mm", "visual_p95_mm", "visual_coverage"]
 
 
 def print_summary(doc: dict, plots, mcap, out: Path) -> None:

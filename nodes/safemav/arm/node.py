@@ -193,6 +193,9 @@ class ArmNmpcNode(SafemavNode):
             r_hover, _, _ = self._mission_reference(np.array([t]))
             self.seq.start(t, r_hover[0])
             st = self.seq.state(t)
+            p = self.p
+            self.diag.event(OK, f"writing text={p.text!r} height_m={p.height_m:g} speed_mps={p.speed_mps:g} "
+                                f"accel_mps2={p.accel_mps2:g} ({self.seq.duration_s:.1f} s)")
         if st != self._last_seq_state:
             self.diag.event(OK, f"writing sequence {self._last_seq_state} -> {st}")
             self.diag.set("sequence", st)
