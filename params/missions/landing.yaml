@@ -8,6 +8,13 @@ mission:
     geofence_max_m: [60.0, 40.0, 30.0]
     landing:
       waypoint_xy_m: [0.0, 0.0]          # the figure-eight's cross point
+      # Fig 3.9's t_Prediction (Table 3.2: 0.1 s) was tuned to counteract the thesis system's delays
+      # (unsynchronised camera, a controller fed one reference point).  Here the estimate is propagated
+      # to the present exactly (its stamp is the exposure time) and the MPC gets the target's velocity
+      # over its whole horizon: a further 0.1 s lead put the MAV 0.1 s x v ahead of the pattern
+      # (measured: 0.2 m at 3.3 m/s), so the lead is 0.
+      predict_to_now: true
+      t_prediction_s: 0.0
 # The linear MPC has to fly the target's speed (up to 5.7 m/s, curves of 3.5 m/s^2) and descend at
 # ż_DescendingP2 = 1.8 m/s: widen its soft envelope (the lab defaults are for indoor flight).
 mpc:
