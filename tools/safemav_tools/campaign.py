@@ -2,6 +2,7 @@
 
     safemav campaign faults [--seeds 1,2,3] [--motors 1,2,3,4,5,6] [--winds none,gusts] [--out DIR]
     safemav campaign mpc-vs-nmpc [--speeds ...]   (safemav_tools.campaign_mpc)
+    safemav campaign landing [--speeds ...] [--seeds ...] [--winds ...]   (safemav_tools.campaign_landing)
 
 ``faults``: every motor × {motor_failure_hover, motor_failure_square} × seeds × wind, as thesis
 4.8.2 and beyond.  Each run is a normal ``safemav sim`` run (its own folder with metrics.json);
@@ -89,6 +90,9 @@ def main(argv: list[str]) -> int:
     if argv and argv[0] == "mpc-vs-nmpc":          # the linear MPC against the NMPC at increasing speed
         from . import campaign_mpc
         return int(campaign_mpc.main(argv) or 0)
+    if argv and argv[0] == "landing":              # landing on the moving target at Table 3.1's speeds
+        from . import campaign_landing
+        return int(campaign_landing.main(argv) or 0)
     ap = argparse.ArgumentParser(prog="safemav campaign")
     ap.add_argument("name", choices=["faults"])
     ap.add_argument("--seeds", default="1,2,3")
