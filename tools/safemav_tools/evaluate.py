@@ -327,11 +327,17 @@ def landing(series, sc: dict) -> dict:
                 "landing_target_speed_mps": float(np.linalg.norm(F["v_T"][i, :2])),
                 "landing_time_from_first_detection_s": (t_td - t_det) if t_det is not None else None})
     out.update(_estimate_errors(series))
+    # disarmed on the deck: the flight controller reports disarmed after having been armed
+    fcu = series.get("fcu", [])
+    armed_t = [r[0] for r in fcu if r[2]]
+    dis = [r[0] for r in fcu if not r[2] and armed_t and r[0] > armed_t[0]]
+    out["landing_disarmed_s"] = float(dis[0]) if dis else None
     ok = (out["landing_mission_reached_landed"] and out["landing_touchdown_speed_mps"] <= cfg["max_touchdown_speed_mps"]
-          and out["landing_touchdown_tilt_deg"] <= cfg["max_tilt_deg"])
+          and out["landing_touchdown_tilt_deg"] <= cfg["max_tilt_deg"] and dis != [])
     out["landing_success"] = bool(ok)
     if not ok:
-        out["landing_failure"] = "touchdown outside the speed/tilt limits or the mission did not reach Landed"
+        out["landing_failure"] = ("touchdown outside the speed/tilt limits, the mission did not reach Landed or"
+                                  " the flight controller did not disarm")
     out["landing_within_thesis_45p8cm"] = bool(ok and out["landing_e_xy_m"] <= 0.458)
     out["landing_within_goal_15cm"] = bool(ok and out["landing_e_xy_m"] <= 0.15)
     return out
