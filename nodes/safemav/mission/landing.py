@@ -43,6 +43,7 @@ class LandingFlight(Mission):
         self.core = LandingMission(self.lp)
         self.target: TargetEstimate | None = None
         self.flying = False
+        self._n_tr = 0
         self._v_last = np.zeros(3)
 
     def set_target(self, est: TargetEstimate | None) -> None:
@@ -51,6 +52,7 @@ class LandingFlight(Mission):
     # the common Arming ends here: hand over to the landing state machine
     def _begin_takeoff(self, t: float, view: VehicleView) -> None:
         self.core = LandingMission(self.lp)
+        self._n_tr = 0
         self.flying = True
         self.traj = Trajectory.hold(t, view.r_WB, view.yaw)
         self._go(t, "TakeOff", "armed in offboard")
@@ -78,8 +80,11 @@ class LandingFlight(Mission):
             return MissionOutput(self.state, self.previous, self.reason, 0.0, 0, 0, self._sample(t), None, True)
         mode, ref = self.core.update(t, MavState(True, np.asarray(view.r_WB, float), np.asarray(view.v_WB, float)),
                                      self.target)
-        if mode != self.state:
-            self._go(t, mode, REASONS.get((self.state, mode), "Fig 3.10"))
+        # every transition of this tick (the core may pass through Follow into LandP1 at once)
+        for _, a, b in self.core.transitions[self._n_tr:]:
+            if b != "TakeOff":
+                self._go(t, b, REASONS.get((a, b), f"Fig 3.10: {a} -> {b}"))
+        self._n_tr = len(self.core.transitions)
         want = None
         if mode == LANDED:
             # until the flight controller has disarmed (it refuses while its landed detector has not seen
