@@ -7,7 +7,11 @@
 * :mod:`.landing` — the Fig 3.10 mission state machine and Fig 3.9 reference generation with the
   Table 3.2 parameters (``LandingMission.update(t, MavState, TargetEstimate) -> (mode, Reference)``).
 * :mod:`.sim`     — closed-loop kinematic landing harness (``run_landing``).
+* :mod:`.vehicle` — the ground vehicle as one pure function of time (``GroundVehicle``), shared by the
+  camera simulation and the simulator's moving-platform contact (:mod:`safemav.sim.platform`).
+* :mod:`.camsim`  — node ``target``: ground vehicle + downward camera rendered from the sim's ground
+  truth at 20 Hz (``CameraSimNode``); :mod:`.node` — the tracker node.
 * :mod:`.bench`   — ``bench('tracker')``.
 
-Pure cores: numpy / OpenCV only, no rclpy, no clock.
+Pure cores (render, core, landing, sim, vehicle): numpy / OpenCV only, no rclpy, no clock.
 """
