@@ -3,6 +3,7 @@
     safemav campaign faults [--seeds 1,2,3] [--motors 1,2,3,4,5,6] [--winds none,gusts] [--out DIR]
     safemav campaign mpc-vs-nmpc [--speeds ...]   (safemav_tools.campaign_mpc)
     safemav campaign landing [--speeds ...] [--seeds ...] [--winds ...]   (safemav_tools.campaign_landing)
+    safemav campaign writing [--texts ...] [--speeds ...] [--sizes ...]   (safemav_tools.campaign_writing)
 
 ``faults``: every motor × {motor_failure_hover, motor_failure_square} × seeds × wind, as thesis
 4.8.2 and beyond.  Each run is a normal ``safemav sim`` run (its own folder with metrics.json);
@@ -90,6 +91,9 @@ def main(argv: list[str]) -> int:
     if argv and argv[0] == "mpc-vs-nmpc":          # the linear MPC against the NMPC at increasing speed
         from . import campaign_mpc
         return int(campaign_mpc.main(argv) or 0)
+    if argv and argv[0] == "writing":              # aerial writing: texts x speeds x sizes (thesis 5.9)
+        from . import campaign_writing
+        return int(campaign_writing.main(argv) or 0)
     if argv and argv[0] == "landing":              # landing on the moving target at Table 3.1's speeds
         from . import campaign_landing
         return int(campaign_landing.main(argv) or 0)
