@@ -16,7 +16,8 @@ C_WT, R_WT = CL.wall_frame(CL.Scenario())
 
 @pytest.fixture(scope="module")
 def nm():
-    return AN.ArmNmpc(AN.ArmNmpcParams(), C_WT, R_WT)
+    # deadline far away: a loaded test machine must not turn slow solves into fallbacks (no timed assertions)
+    return AN.ArmNmpc(AN.ArmNmpcParams(deadline_ms=1000.0), C_WT, R_WT)
 
 
 def _xdot(nm, x, u):

@@ -33,7 +33,7 @@ class Scenario:
     v_max_mps: float = 0.075                  # thesis RSS
     a_max_mps2: float = 0.025
     wall_x_m: float = 2.0
-    text_origin_m: tuple = (2.0, -0.15, 1.5)  # T origin on the wall (text baseline start)
+    text_origin_m: tuple = (2.0, 0.15, 1.5)   # T origin on the wall (text baseline start)
     lead_in_s: float = 1.0                    # hover before the trajectory starts
     max_time_s: float | None = None           # stop early (tests)
     tick_s: float = 0.01                      # 100 Hz control (thesis)
@@ -71,8 +71,10 @@ class Trace:
 
 
 def wall_frame(sc: Scenario):
-    """C_WT: x_T = +y_W (writing direction), y_T = +z_W (up), z_T = -x_W (out of the wall)."""
-    C_WT = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    """C_WT (right-handed): z_T = -x_W (out of the wall), y_T = +z_W (up), x_T = y_T × z_T = -y_W
+    (left to right as seen from the MAV; the text origin is the baseline start, so the text runs
+    towards -y_W).  (Was x_T = +y_W: det -1, a mirrored text.)"""
+    C_WT = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     return C_WT, np.array(sc.text_origin_m, dtype=float)
 
 
