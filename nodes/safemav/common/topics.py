@@ -29,7 +29,6 @@ ARM_EE_REFERENCE = "/arm/reference/end_effector"  # geometry_msgs/PointStamped, 
 ARM_MAV_REFERENCE = "/arm/reference/mav"  # geometry_msgs/PointStamped, 100 Hz, world: r_WB^r (eq 5.12)
 ARM_FORCE_REFERENCE = "/arm/reference/force"  # geometry_msgs/WrenchStamped, 100 Hz: force.z = f_c^r
 ARM_SURFACE = "/arm/surface"              # geometry_msgs/PoseStamped, latched, world -> contact frame T (T_WT)
-ARM_STATS = "/arm/stats"                  # safemav_interfaces/SolverStats, 100 Hz (hybrid NMPC)
 GROUND_TRUTH_END_EFFECTOR = "/ground_truth/end_effector"  # geometry_msgs/PointStamped, 100 Hz, world, sim only
 GROUND_TRUTH_CONTACT = "/ground_truth/contact_force"  # geometry_msgs/WrenchStamped, world, wall on pen, sim only
 GROUND_TRUTH = "/ground_truth/odometry"   # nav_msgs/Odometry, 100 Hz, sim only, evaluation only
