@@ -15,6 +15,10 @@ mission:
       # (measured: 0.2 m at 3.3 m/s), so the lead is 0.
       predict_to_now: true
       t_prediction_s: 0.0
+      # not in Fig 3.10: hold the altitude in LandP1/LandP2 while farther than 0.5 m from the target
+      # (seen once in 14 runs before: a tracker velocity glitch threw the MAV 1.4 m ahead in LandP1,
+      # it kept descending and slid off the deck's edge)
+      descent_gate_xy_m: 0.5
 # The linear MPC has to fly the target's speed (up to 5.7 m/s, curves of 3.5 m/s^2) and descend at
 # ż_DescendingP2 = 1.8 m/s: widen its soft envelope (the lab defaults are for indoor flight).
 mpc:

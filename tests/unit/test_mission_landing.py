@@ -54,8 +54,10 @@ def test_landing_mission_life_cycle_horizon_loss_and_disarm():
     assert out.state == "LandP2"
     out = m.update(t + 0.06, _view([8.18, 1.06, 1.3], v_T))      # 0.3 m above the pattern: <= 0.35 m
     assert out.state == "Landed" and out.request_arm is False
-    # until disarmed: pushed down, horizontally at the target's velocity
+    # until disarmed: pushed down, no horizontal acceleration asked (the MAV's own velocity)
     assert out.reference.v[0, 2] < 0 and np.allclose(out.reference.v[0, :2], v_T[:2])
+    out = m.update(t + 0.07, _view([8.2, 1.07, 1.3], [1.0, 0.5, 0.0]))
+    assert np.allclose(out.reference.v[:, :2], [1.0, 0.5]) and np.allclose(out.reference.r[0, :2], [8.2, 1.07])
     out = m.update(t + 0.08, _view([8.24, 1.08, 1.3], v_T, armed=False))
     assert out.state == "Landed" and out.request_arm is None
 

@@ -147,3 +147,26 @@ def test_closed_loop_occlusion_returns_to_waypoint_then_lands():
     t_back = [a for a, _, c in run.transitions if c == "Waypoint"][1]
     assert 1.15 + 0.5 <= t_back <= 1.2 + 0.5 + 0.2   # last frame seen at 1.15 s
     assert run.landed and run.on_target and run.e_xy_m <= 0.15
+
+
+def test_descent_gate_holds_the_altitude_while_far_off_the_target():
+    import numpy as _np
+    from safemav.tracking.core import TargetEstimate as _E
+    from safemav.tracking.landing import LandingMission as _LM, LandingParams as _LP, MavState as _MS
+    for gate, expect_hold in ((0.0, False), (0.5, True)):
+        m = _LM(_LP(descent_gate_xy_m=gate, predict_to_now=True, t_prediction_s=0.0))
+        v = _np.array([2.0, 0.0, 0.0])
+        t = 0.0
+        m.update(t, _MS(True, _np.array([0.0, 0.0, 5.2]), _np.zeros(3)))    # Idle -> TakeOff -> Waypoint
+        for k in range(1, 4):
+            t = 0.02 * k
+            e = _E(valid=True, t=t, r_WT=_np.array([2.0 * t, 0.0, 1.0]), v_WT=v, t_last_detection=t)
+            mode, _ = m.update(t, _MS(True, _np.array([2.0 * t, 0.0, 5.2]), v), e)
+        assert mode == "LandP1"
+        z0 = m.z_ref
+        for k in range(4, 30):                  # the MAV 1 m beside the target
+            t = 0.02 * k
+            e = _E(valid=True, t=t, r_WT=_np.array([2.0 * t, 0.0, 1.0]), v_WT=v, t_last_detection=t)
+            mode, ref = m.update(t, _MS(True, _np.array([2.0 * t, 1.0, 5.0]), v), e)
+        assert (m.z_ref == z0) == expect_hold and (m.descent_held > 0) == expect_hold
+        assert (ref.v_W[2] == 0.0) == expect_hold

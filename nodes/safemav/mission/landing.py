@@ -44,7 +44,6 @@ class LandingFlight(Mission):
         self.target: TargetEstimate | None = None
         self.flying = False
         self._n_tr = 0
-        self._v_last = np.zeros(3)
 
     def set_target(self, est: TargetEstimate | None) -> None:
         self.target = est
@@ -88,10 +87,12 @@ class LandingFlight(Mission):
         want = None
         if mode == LANDED:
             # until the flight controller has disarmed (it refuses while its landed detector has not seen
-            # the touchdown): keep pushing down at ż_DescendingP2, horizontally at the target's velocity
+            # the touchdown): keep pushing down at ż_DescendingP2 and ask for no horizontal acceleration
+            # (the MAV's own position and velocity: on the deck that is the deck's motion) — a
+            # horizontal correction now would tilt the MAV, raise its thrust and lift it off the deck
             want = False if view.armed else None
             r = np.asarray(view.r_WB, float) - np.array([0.0, 0.0, 0.5])
-            v = np.array([self._v_last[0], self._v_last[1], -self.lp.zdot_descending_p2_mps])
+            v = np.array([view.v_WB[0], view.v_WB[1], -self.lp.zdot_descending_p2_mps])
             out_ref = self._horizon(t, r, v, ref.yaw_rad, z_lo=float(r[2]) - self.lp.descend_floor_m, z_hi=math.inf)
         else:
             z_lo, z_hi = -math.inf, math.inf
@@ -100,7 +101,6 @@ class LandingFlight(Mission):
             elif mode in ("LandP1", "LandP2"):
                 z_lo = float(ref.r_W[2]) - self.lp.descend_floor_m
             out_ref = self._horizon(t, ref.r_W, ref.v_W, ref.yaw_rad, z_lo, z_hi)
-            self._v_last = np.asarray(ref.v_W, float).copy()
         return MissionOutput(self.state, self.previous, self.reason, t - self.t_state, 0, 0, out_ref, want,
                              self._changed)
 

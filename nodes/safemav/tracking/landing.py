@@ -16,6 +16,10 @@ Modes (Fig 3.10): Idle → TakeOff → Waypoint → Follow → LandP1 → LandP2
   stops descending although its reference keeps going down) → Landed.
 * Landed: disarm (``armed = False``), hold the last position.
 
+Optional (``descent_gate_xy_m`` > 0, off by default): LandP1/LandP2 do not descend while the MAV is
+farther than that from the target horizontally (an estimate glitch or a gust pushed it off; Fig 3.10
+would keep descending and may land beside the platform).
+
 Reference generation (Fig 3.9): the target position and velocity (predicted to the current time)
 pass first-order low-pass filters (f_CutOffPosition, f_CutOffVelocity); the reference position is
 the filtered position predicted by t_Prediction at the filtered velocity; the reference velocity is
@@ -63,6 +67,9 @@ class LandingParams:
                                      " in Fig 3.9, where t_Prediction covers the estimate's age and delays")
     descend_floor_m: float = param(1.0, gt=0, hi=10, unit="m", assumed=True,
                                    doc="the descending z reference never goes further below the target")
+    descent_gate_xy_m: float = param(0.0, lo=0, hi=10, unit="m", assumed=True,
+                                     doc="LandP1/LandP2 hold their altitude while the MAV is farther than this"
+                                         " from the target horizontally (0 = off, as Fig 3.10)")
 
 
 @dataclass
@@ -99,6 +106,7 @@ class LandingMission:
         self.t_landed = None
         self.transitions: list[tuple[float, str, str]] = []
         self.rejected = 0
+        self.descent_held = 0          # ticks the descent gate held the altitude
 
     def _go(self, t, mode):
         if mode != self.mode:
@@ -186,8 +194,13 @@ class LandingMission:
                     m = self.mode
             if m in ("LandP1", "LandP2"):
                 rate = p.zdot_descending_p1_mps if m == "LandP1" else p.zdot_descending_p2_mps
-                self.z_ref = max(self.z_ref - rate * dt, z_T - p.descend_floor_m)
-                ref.v_W[2] = -rate
+                e_now = float(np.hypot(*(r_B[:2] - r_ref[:2] + v_ref[:2] * p.t_prediction_s)))
+                if p.descent_gate_xy_m > 0 and e_now > p.descent_gate_xy_m:
+                    self.descent_held += 1       # too far off the target: catch up before going lower
+                    ref.v_W[2] = 0.0
+                else:
+                    self.z_ref = max(self.z_ref - rate * dt, z_T - p.descend_floor_m)
+                    ref.v_W[2] = -rate
                 dz = float(r_B[2]) - z_T
                 if m == "LandP1" and dz <= p.z_landing_p2_offset_m:
                     self._go(t, "LandP2")

@@ -56,6 +56,7 @@ class TrackerNode(SafemavNode):
         super().__init__("tracker", overrides=overrides, **kwargs)
         self.core = TargetTracker(self.p)
         self.poses: deque = deque(maxlen=400)          # (t, r_WB, q_WB)
+        self.pending: deque = deque()                  # (t, image) newer than the newest odometry
         self.pub = self.create_publisher(TargetState, T.TARGET, QOS_STREAM)
         self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
         self.create_subscription(Image, T.CAMERA_IMAGE, self._on_image, QOS_STREAM)
@@ -71,6 +72,8 @@ class TrackerNode(SafemavNode):
             self.diag.count("stale_odometry")
             return
         self.poses.append((t, r, qq / np.linalg.norm(qq)))
+        while self.pending and self.pending[0][0] <= t:      # images that waited for their pose
+            self._process(*self.pending.popleft())
 
     def pose_at(self, t: float):
         """MAV pose at t, interpolated between the odometry samples around it (None if too far)."""
@@ -95,6 +98,17 @@ class TrackerNode(SafemavNode):
             self.diag.count("rejected_image")
             return
         t = stamp_to_s(m.header.stamp)
+        if self.poses and self.poses[-1][0] < t <= self.poses[-1][0] + self.p.pose_max_age_s:
+            # the camera runs ahead of the state estimate: wait for the odometry that brackets the
+            # exposure (a pose extrapolated by up to pose_max_age_s is off by degrees in fast turns)
+            self.pending.append((t, img))
+            while len(self.pending) > 4:
+                self.diag.count("image_pose_wait_overflow")
+                self._process(*self.pending.popleft())
+            return
+        self._process(t, img)
+
+    def _process(self, t: float, img: np.ndarray) -> None:
         pose = self.pose_at(t)
         if pose is None:
             self.diag.count("image_without_pose")
