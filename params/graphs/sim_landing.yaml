@@ -5,6 +5,11 @@ params: [vehicles/hex_bidir.yaml, controllers/estimation.yaml, controllers/mpc.y
 links:
   target.speed: [sim.platform.speed]
   target.arrive_s: [sim.platform.arrive_s]
+  target.vehicle.lobe_m: [sim.platform.vehicle.lobe_m]
+  target.vehicle.speed_var_mps: [sim.platform.vehicle.speed_var_mps]
+  target.vehicle.weave_m: [sim.platform.vehicle.weave_m]
+  target.vehicle.height_m: [sim.platform.vehicle.height_m]
+  target.pattern.size_m: [sim.platform.size_m]
 processes:
   - name: sim
     nodes:
