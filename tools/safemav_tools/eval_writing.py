@@ -227,7 +227,7 @@ def plots(series, sc: dict, out: Path) -> list[Path]:
         ax.set_aspect("equal")
         ax.set_xlabel("x_T [cm]")
         ax.set_ylabel("y_T [cm]")
-        ax.legend(fontsize=8, markerscale=8, loc="upper right")
+        ax.legend(fontsize=8, markerscale=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         ax.set_title(f"'{an['writing_text']}': written text vs plan — visual error mean {an['visual_mean_mm']:.2f} mm, "
                      f"p95 {an['visual_p95_mm']:.2f} mm (Fig 5.5/5.8 style)", fontsize=9)
         fig.tight_layout()
