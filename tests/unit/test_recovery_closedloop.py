@@ -37,3 +37,20 @@ def test_without_policy_the_vehicle_is_lost(setup):
     off = P.build(RecoveryParams, {"enabled": (False, "test")})
     r = run(setup, Case(motor=0, scenario="hover", seed=0, imu_noise=True, duration_s=4.0), off)
     assert not r.recovered and r.alt_loss_m > 0.3
+
+
+@pytest.mark.parametrize("motor", [0, 2, 3])
+def test_isolation_names_the_failed_motor_not_its_neighbours(setup, motor):
+    """Hover, seed 2: the plain EKF spreads the loss over the failed motor's neighbours (motor 1:
+    detected only after 0.68 s, the vehicle lost; motors 3 and 4: a neighbour declared).  The
+    isolation's change-point test names the failed motor, fast."""
+    r = run(setup, Case(motor=motor, scenario="hover", seed=2, imu_noise=True, duration_s=4.0))
+    assert r.detected and not r.wrong_motor and r.detect_delay_s < 0.12, r.row()
+    assert not r.crashed and r.alt_loss_m <= 0.3
+
+
+def test_plain_ekf_confuses_the_neighbours_on_the_same_data():
+    """The case above without the isolation (the test above could fail)."""
+    s = Setup(["fault.isolate=false"])
+    r = run(s, Case(motor=2, scenario="hover", seed=2, imu_noise=True, duration_s=4.0))
+    assert r.wrong_motor or not r.detected or r.detect_delay_s > 0.12

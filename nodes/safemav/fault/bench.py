@@ -34,6 +34,11 @@ def bench(name: str = "fault", quick: bool = False) -> dict:
         t0 = time.perf_counter()
         ekf.step(dt, fr[k], gy[k], az[k])
         ts.append(time.perf_counter() - t0)
+    ti = []                                   # the isolation test on a full buffer (runs once per declaration)
+    for _ in range(5 if quick else 30):
+        t0 = time.perf_counter()
+        ekf._isolate(0, True)
+        ti.append(time.perf_counter() - t0)
     x, P = ekf.x.copy(), ekf.P.copy()
     tau = np.full(6, ekf.params.tau_f)
     sig = np.full(6, ekf.params.sigma_f)
@@ -49,4 +54,5 @@ def bench(name: str = "fault", quick: bool = False) -> dict:
     return {"name": name, "median_ms": float(np.median(a)) / 1e3, "p99_ms": float(np.percentile(a, 99)) / 1e3,
             "n": n, "median_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99)),
             "kernel_median_us": float(np.median(b)), "kernel_p99_us": float(np.percentile(b, 99)),
-            "goal_median_us": 50.0, "states": K.NX, "rejected": ekf.n_rejected}
+            "isolation_median_ms": float(np.median(ti)) * 1e3, "isolation_max_ms": float(np.max(ti)) * 1e3,
+            "isolations": int(ekf.n_isolation_rejected), "goal_median_us": 50.0, "states": K.NX, "rejected": ekf.n_rejected}

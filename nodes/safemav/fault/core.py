@@ -34,6 +34,20 @@ Robustness additions (the thesis lists false-alarm robustness as future work):
   * h is clamped to [h_min, h_max] (h_max just above h_bar) so that an update cannot push an
     estimate into the flat top of the logistic where it would stay stuck;
   * the thrust states start at the first reference (no start-up transient in h).
+
+Isolation (not in the thesis).  Near h_bar the logistic is flat, so the motor whose h happens to
+sit lowest when a failure starts is the most sensitive one, and the EKF can pour the missing
+moment into the wrong motor (e.g. the two neighbours of the failed one: together they give the
+same roll/pitch moment).  Detection is the EKF's job, identification is not left to that
+accident: when the EKF declares a motor (or the summed health deficit says one is missing but
+is spread over several), the last ``isolate_max_window_s`` of inputs are replayed from the
+snapshot taken then through the no-failure model and six reduced models "motor j stopped, the
+others healthy" (h frozen, tighter roll/pitch process noise; yaw not scored), and the best "healthy until tau, motor j
+stopped from tau" among the EKF's choice, its two neighbours and the opposite motor (its
+possible confusions) is declared if it beats the no-failure model by ``isolate_min_gain`` and the
+EKF's choice by ``isolate_min_margin`` (``HealthEkf._isolate``); otherwise nothing is declared and the filter restarts healthy from the
+no-failure replay (a false alarm avoided).  The chosen model's replayed state becomes the filter's.
+``last_isolation`` keeps the scores.
 """
 from __future__ import annotations
 
@@ -103,6 +117,39 @@ class FaultParams:
                              doc="noise density of the yaw external torque")
     iterations: int = param(1, lo=1, hi=10, assumed=True,
                             doc="Gauss-Newton iterations of the measurement update (1 = plain EKF)")
+    # isolation (not in the thesis): which motor, once the EKF says "a motor"
+    isolate: bool = param(True, doc="re-decide a declared failure between the single-motor hypotheses "
+                                    "over the window since the onset (see module doc)")
+    isolate_deficit: float = param(1.2, gt=0, hi=6.0, assumed=True,
+                                   doc="also isolate when sum(1 - L(h_i)) over the commanded motors stays "
+                                       "at least this for confirm_steps (a missing motor spread over several)")
+    isolate_min_gain: float = param(150.0, lo=0, assumed=True,
+                                    doc="score gain of the best stopped-motor model over the no-failure "
+                                        "model needed to declare; otherwise the filter is reset to healthy")
+    isolate_sigma_w: float = param(0.3, gt=0, assumed=True, unit="rad/(s sqrt(Hz))",
+                                   doc="roll/pitch rate noise of the replay models (yaw scaled as sigma_w_yaw)")
+    isolate_sigma_f: float = param(1.0, gt=0, assumed=True, unit="N/sqrt(Hz)",
+                                   doc="thrust noise of the replay models")
+    isolate_min_post_s: float = param(0.02, gt=0, hi=0.2, assumed=True, unit="s",
+                                      doc="a change point needs at least this much data after it")
+    isolate_refine: int = param(3, lo=0, hi=6, assumed=True,
+                                doc="best candidates re-replayed from the no-failure state at their change point")
+    isolate_yaw_weight: float = param(0.0, lo=0, hi=1.0, assumed=True,
+                                      doc="weight of the yaw-rate innovations in the comparison (roll/pitch "
+                                          "direction and thrust tell the motor; yaw carries the least reliable "
+                                          "model: rotor reaction torques on spin-down)")
+    isolate_min_margin: float = param(300.0, lo=0, assumed=True,
+                                      doc="score margin needed to overrule the EKF's own choice; without one "
+                                          "(deficit trigger), over the second best, else it is repeated "
+                                          "isolate_retry_s later")
+    isolate_retry_s: float = param(0.01, gt=0, hi=1.0, assumed=True, unit="s",
+                                   doc="wait before repeating an undecided isolation")
+    isolate_min_history_s: float = param(0.1, lo=0, hi=1.0, assumed=True, unit="s",
+                                         doc="no declaration before this much data since the last reset")
+    isolate_cooldown_s: float = param(0.25, lo=0, hi=5.0, assumed=True, unit="s",
+                                      doc="after the no-failure model won, no new isolation for this long")
+    isolate_max_window_s: float = param(0.25, gt=0, hi=1.0, assumed=True, unit="s",
+                                        doc="longest window replayed (also the ring-buffer length)")
     h_min: float = param(-6.0, assumed=True)
     h_max: float = param(3.0, assumed=True,
                          doc="just above h_bar (L <= 1): an update cannot push h into the flat top")
@@ -138,6 +185,7 @@ class HealthEstimate:
     rejected: bool = False   # this step's input was invalid; state unchanged
     n_rejected: int = 0
     n_gated: int = 0         # total innovations whose influence was limited
+    isolation: dict | None = None  # set on the step a failure is declared (see HealthEkf._isolate)
 
 
 class HealthEkf:
@@ -170,12 +218,30 @@ class HealthEkf:
         cst[K.C_MASS], cst[K.C_NSIG], cst[K.C_THR] = v.mass_kg, p.n_sigma, p.fail_threshold
         cst[K.C_MINF], cst[K.C_LMAX] = p.detect_min_thrust_n, p.L_max
         self._cst = cst
+        self._cst_frozen = cst.copy()
+        self._cst_frozen[K.C_SIGF] = p.isolate_sigma_f
         self._f_lo = prop.f_min_neg if prop.bidirectional else prop.f_min_pos
         self._f_hi = prop.f_max_pos
         self.n_rejected = 0
         self.n_gated = 0
         self.n_resets = 0
         self._y = np.zeros(4)
+        nbuf = int(math.ceil(p.isolate_max_window_s / 0.0025)) + 8   # 400 Hz nominal
+        self._ring_x = np.zeros((nbuf, K.NX))
+        self._ring_P = np.zeros((nbuf, K.NX, K.NX))
+        self._ring_sign = np.zeros((nbuf, N_MOTORS))
+        self._ring_rev = np.zeros((nbuf, N_MOTORS))
+        self._ring_in = np.zeros((nbuf, 2 + N_MOTORS + 3))   # dt, acc_z, f_ref, gyro
+        self._par_frozen = par.copy()          # the replay models: no health noise, tighter dynamics
+        self._par_frozen[K.K_SH] = 0.0
+        self._par_frozen[K.K_SW] = p.isolate_sigma_w
+        self._par_frozen[K.K_SWZ] = p.sigma_w_yaw        # yaw: not trusted (rotor reaction torques), not scored
+        self._iso_w = np.array([1.0, 1.0, p.isolate_yaw_weight, 1.0])
+        self.last_isolation: dict | None = None
+        self._save_x = np.zeros((nbuf, K.NX))
+        self._save_P = np.zeros((nbuf, K.NX, K.NX))
+        self._nosave_x = np.zeros((0, K.NX))
+        self._nosave_P = np.zeros((0, K.NX, K.NX))
         self.reset()
         # JIT warm-up / cache load here, not in the first 400 Hz tick
         self.step(0.0025, np.full(N_MOTORS, v.hover_thrust_n / N_MOTORS), np.zeros(3), 9.81)
@@ -200,6 +266,11 @@ class HealthEkf:
         self._rev_timer = np.zeros(N_MOTORS)
         self._last = None
         self._fresh = True
+        self._dcount = 0         # consecutive steps with the health deficit above isolate_deficit
+        self._t = 0.0            # seconds of data since reset
+        self._t_quiet = 0.0      # no isolation before this (cooldown after a rejected one)
+        self.n_isolation_rejected = 0   # isolations the no-failure model won (false alarms avoided)
+        self._n = 0              # steps pushed into the ring since reset
 
     @property
     def failed(self) -> np.ndarray:
@@ -253,6 +324,16 @@ class HealthEkf:
             self.P[K.IF:K.IH, K.IF:K.IH] = np.diag(np.full(N_MOTORS, p.sigma_f * p.sigma_f * p.tau_f / 2.0))
             self._fresh = False
         L, L_lo, L_hi, sig = np.empty(6), np.empty(6), np.empty(6), np.empty(6)
+        if p.isolate:
+            k = self._n % len(self._ring_x)
+            self._ring_x[k] = self.x
+            self._ring_P[k] = self.P
+            self._ring_sign[k] = self._last_sign
+            self._ring_rev[k] = self._rev_timer
+            row = self._ring_in[k]
+            row[0], row[1] = dt, acc
+            row[2:8] = fr
+            row[8:11] = gy
         ok, ng = K.full_step(self.x, self.P, dt, fr, gy, acc, self._par, self._Apos, self._Aneg, self._failed,
                              self._last_sign, self._rev_timer, self._count, self._cst, self._y, L, L_lo, L_hi, sig)
         if not ok:                            # numerically broken step: the kernel kept the old state
@@ -260,18 +341,154 @@ class HealthEkf:
             return self._reject()
         self.n_gated += ng
         new = []
-        if self._count.max() >= p.confirm_steps:
+        iso = None
+        if p.isolate:
+            self._n += 1
+        room = p.max_failures - int(self._failed.sum())
+        self._t += dt
+        if p.isolate and self._t < max(p.isolate_min_history_s, self._t_quiet):
+            room = 0                         # too little history, or cooling down after a rejection
+        if p.isolate:
+            active = ~self._failed & (np.abs(fr) >= p.detect_min_thrust_n)
+            deficit = float(np.sum(np.maximum(1.0 - L[active], 0.0)))
+            self._dcount = self._dcount + 1 if deficit >= p.isolate_deficit else 0
+        if room > 0 and (self._count.max() >= p.confirm_steps or (p.isolate and self._dcount >= p.confirm_steps)):
             new = [int(i) for i in np.flatnonzero(self._count >= p.confirm_steps)]
-            room = p.max_failures - int(self._failed.sum())
             if len(new) > room:              # keep the most certain ones
                 new = sorted(new, key=lambda i: L_hi[i])[:max(room, 0)]
+            if p.isolate and len(new) <= 1:
+                suggested = new[0] if new else int(np.argmin(np.where(self._failed, np.inf, L)))
+                iso = self._isolate(suggested, bool(new))
+                new = [] if iso["motor"] < 0 else [iso["motor"]]
+                if iso["motor"] == -2:      # undecided: keep the filter as it is, look again shortly
+                    self._t_quiet = self._t + p.isolate_retry_s
+                    iso.pop("_state")
+                    iso = None
             for i in new:
                 self.set_failed(i)
+            if iso is not None:
+                self._adopt(iso.pop("_state"))
+                self._count[:] = 0
+                self._dcount = 0
+                if not new:
+                    self.n_isolation_rejected += 1
+                    self._t_quiet = self._t + p.isolate_cooldown_s
+                h = self.x[K.IH:K.IH + N_MOTORS]
+                s2 = np.sqrt(np.maximum(np.diag(self.P)[K.IH:K.IH + N_MOTORS], 0.0))
+                L, L_lo, L_hi, sig = (logistic(h, p.L_max), logistic(h - p.n_sigma * s2, p.L_max),
+                                      logistic(h + p.n_sigma * s2, p.L_max), s2)
         est = HealthEstimate(L, L_lo, L_hi, self._failed.copy(), new, self.x[K.IH:K.IH + N_MOTORS].copy(), sig,
                              self.x[K.IF:K.IH].copy(), self.x[:3].copy(), self._y.copy(), False,
-                             self.n_rejected, self.n_gated)
+                             self.n_rejected, self.n_gated, iso)
         self._last = est
         return est
+
+    # ------------------------------------------------------------------ isolation
+    def _isolate(self, suggested: int, suggested_by_ekf: bool = True) -> dict:
+        """Which motor stopped, and when: a change-point (GLR-type) test over the buffered window.
+
+        From the filter's snapshot at the start of the window (the last ``isolate_max_window_s``),
+        with every healthy motor's h at h_bar and frozen, the no-failure model H0 and each "motor j
+        stopped" model Hj are replayed to now with tighter process noise, keeping the per-step
+        Huber scores s of the normalised innovations.  "Healthy until tau, motor j stopped from
+        tau" scores S0[:tau] + Sj[tau:] (the replays forget their start within a few steps); the
+        best (j, tau) is declared if it beats H0 alone by ``isolate_min_gain``, and that model's
+        replayed state becomes the filter's."""
+        p = self.params
+        nbuf = len(self._ring_x)
+        n_max = min(self._n, nbuf)
+        idx = np.array([(self._n - n_max + q) % nbuf for q in range(n_max)], dtype=np.int64)
+        dts = self._ring_in[idx, 0]
+        keep = np.cumsum(dts[::-1])[::-1] <= p.isolate_max_window_s + 1e-9
+        idx, dts = idx[keep], dts[keep]
+        n = len(idx)
+        k0 = int(idx[0])
+        min_post = max(1, int(round(p.isolate_min_post_s / 0.0025)))
+        scores, states, onsets = {}, {}, {}
+        s_all = {}
+        for j in [-1] + [j for j in range(N_MOTORS) if not self._failed[j]]:   # -1: no (further) failure
+            x = self._ring_x[k0].copy()
+            P = self._ring_P[k0].copy()
+            last_sign = self._ring_sign[k0].copy()
+            rev = self._ring_rev[k0].copy()
+            failed = self._failed.copy()
+            if j >= 0:
+                failed[j] = True
+                x[K.IF + j] = 0.0
+            self._freeze_h(x, P, failed)
+            sj = np.empty(n)
+            sx, sP = (self._save_x, self._save_P) if j < 0 else (self._nosave_x, self._nosave_P)
+            K.replay(x, P, last_sign, rev, failed, self._ring_in, idx, self._par_frozen, self._Apos, self._Aneg,
+                     self._cst_frozen, p.gate_sigma, self._iso_w, sj, sx, sP)
+            s_all[j] = sj
+            states[j] = (x, P, last_sign, rev)
+        s0 = s_all[-1]
+        h0_signs = [(self._ring_sign[k].copy(), self._ring_rev[k].copy()) for k in idx]
+        prefix0 = np.concatenate([[0.0], np.cumsum(s0)])          # prefix0[t] = sum s0[:t]
+        scores[-1] = float(prefix0[-1])
+        onsets[-1] = n
+        for j, sj in s_all.items():
+            if j < 0:
+                continue
+            suffix = np.concatenate([np.cumsum(sj[::-1])[::-1], [0.0]])   # suffix[t] = sum sj[t:]
+            T = prefix0[:n - min_post + 1] + suffix[:n - min_post + 1]
+            t = int(np.argmin(T)) if len(T) else 0
+            scores[j], onsets[j] = float(T[t]) if len(T) else float(suffix[0]), t
+        # refine the best few: replay "motor j stopped" from the H0 state just before its change point
+        margin = max(1, int(round(0.005 / 0.0025)))
+        for j in sorted((m for m in scores if m >= 0), key=lambda m: scores[m])[:p.isolate_refine]:
+            t0 = max(onsets[j] - margin, 0)
+            x = self._save_x[t0].copy()
+            P = self._save_P[t0].copy()
+            last_sign, rev = (a.copy() for a in h0_signs[t0])
+            failed = self._failed.copy()
+            failed[j] = True
+            x[K.IF + j] = 0.0
+            sj = np.empty(n - t0)
+            K.replay(x, P, last_sign, rev, failed, self._ring_in, idx[t0:], self._par_frozen, self._Apos, self._Aneg,
+                     self._cst_frozen, p.gate_sigma, self._iso_w, sj, self._nosave_x, self._nosave_P)
+            refined = float(prefix0[t0] + np.sum(sj))
+            if refined < scores[j]:
+                scores[j], onsets[j], states[j] = refined, t0, (x, P, last_sign, rev)
+        # the EKF's confusions are its choice's neighbours (together they make the same roll/pitch
+        # moment) and the opposite motor; the test may move the choice there, never elsewhere
+        near = {suggested, (suggested + 1) % N_MOTORS, (suggested - 1) % N_MOTORS, (suggested + 3) % N_MOTORS}
+        motors = [m for m in scores if m >= 0 and m in near]
+        j = min(motors, key=lambda m: scores[m])
+        gain = scores[-1] - scores[j]
+        ranked = sorted(scores[m] for m in motors)
+        if not suggested_by_ekf and gain < p.isolate_min_gain:
+            j = -1                        # a stopped motor explains the data no better than none
+        elif suggested_by_ekf and j != suggested and scores[suggested] - scores[j] < p.isolate_min_margin:
+            j = suggested                 # the EKF's own choice stands unless clearly beaten
+        elif not suggested_by_ekf and len(ranked) > 1 and ranked[1] - ranked[0] < p.isolate_min_margin:
+            j = -2                        # a motor is missing, but which one is not clear yet: wait
+        iso = {"motor": int(j), "suggested": int(suggested), "window_s": float(np.sum(dts)),
+               "onset_ago_s": float(np.sum(dts[onsets[j]:])) if j >= 0 else 0.0,
+               "scores": {int(k) + 1: round(v, 1) for k, v in scores.items()},   # key 0: no failure
+               "gain": float(gain), "margin": float(ranked[1] - ranked[0]) if len(ranked) > 1 else math.inf,
+               "_state": states.get(j)}
+        self.last_isolation = {k: v for k, v in iso.items() if k != "_state"}
+        return iso
+
+    def _freeze_h(self, x, P, failed) -> None:
+        """Healthy motors at h_bar with no health uncertainty (and no health noise: _par_frozen)."""
+        x[K.IH:K.IH + N_MOTORS][~failed] = self.params.h_bar
+        P[K.IH:K.IH + N_MOTORS, :] = 0.0
+        P[:, K.IH:K.IH + N_MOTORS] = 0.0
+
+    def _adopt(self, state) -> None:
+        """Take the winning hypothesis' replayed state; healthy motors get their prior h variance back."""
+        p = self.params
+        x, P, last_sign, rev = state
+        sh0 = p.sigma_h * math.sqrt(p.tau_h / 2.0)
+        self.x[:] = x
+        self.P[:, :] = P
+        for i in range(N_MOTORS):
+            if not self._failed[i]:
+                self.P[K.IH + i, K.IH + i] = sh0 ** 2
+        self._last_sign[:] = last_sign
+        self._rev_timer[:] = rev
 
     def _estimate(self, new, h=None, sig=None) -> HealthEstimate:
         p = self.params

@@ -360,3 +360,31 @@ def full_step(x, P, dt, f_ref, gyro, acc_z, par, Apos, Aneg, failed, last_sign, 
         else:
             count[i] = 0
     return ok, ng
+
+
+@njit(cache=True)
+def replay(x, P, last_sign, rev_timer, failed, ring_in, idx, par, Apos, Aneg, cst, gate, weights, out_s, save_x,
+           save_P):
+    """Run buffered steps ``ring_in[idx]`` (rows dt, acc_z, f_ref (6), gyro (3)) through full_step
+    from (x, P, last_sign, rev_timer) in place; out_s[q] = Huber score of step q's normalised
+    innovations weighted per measurement (the isolation's model comparison).  If save_x has rows, the state before each
+    step is saved there (and P in save_P)."""
+    save = save_x.shape[0] >= idx.shape[0]
+    count = np.zeros(6, np.int64)
+    y = np.zeros(4)
+    L = np.empty(6)
+    L_lo = np.empty(6)
+    L_hi = np.empty(6)
+    sig = np.empty(6)
+    for q in range(idx.shape[0]):
+        if save:
+            save_x[q] = x
+            save_P[q] = P
+        row = ring_in[idx[q]]
+        full_step(x, P, row[0], row[2:8], row[8:11], row[1], par, Apos, Aneg, failed, last_sign, rev_timer,
+                  count, cst, y, L, L_lo, L_hi, sig)
+        sc = 0.0
+        for m in range(4):
+            a = abs(y[m])
+            sc += weights[m] * (a * a if a < gate else 2.0 * gate * a - gate * gate)
+        out_s[q] = sc

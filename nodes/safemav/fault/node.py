@@ -92,7 +92,12 @@ class FaultNode(SafemavNode):
             self.diag.count("rejected_imu")
             return
         for i in est.newly_failed:
-            self.diag.event(ERROR, f"motor {i + 1} failed: L(h+3σ) = {est.L_hi[i]:.3f} < {self.p.fail_threshold}")
+            iso = est.isolation
+            why = (f"isolated (EKF choice {iso['suggested'] + 1}, onset {iso['onset_ago_s'] * 1e3:.0f} ms ago, "
+                   f"gain {iso['gain']:.0f})" if iso else f"L(h+3σ) = {est.L_hi[i]:.3f} < {self.p.fail_threshold}")
+            self.diag.event(ERROR, f"motor {i + 1} failed: {why}")
+        if est.isolation is not None and not est.newly_failed:
+            self.diag.count("isolation_no_failure")   # the no-failure model won: a false alarm avoided
         msg = self.msg
         msg.header.stamp = m.header.stamp
         msg.health = [float(x) for x in est.L]
