@@ -120,7 +120,7 @@ class FaultParams:
     # isolation (not in the thesis): which motor, once the EKF says "a motor"
     isolate: bool = param(True, doc="re-decide a declared failure between the single-motor hypotheses "
                                     "over the window since the onset (see module doc)")
-    isolate_deficit: float = param(1.2, gt=0, hi=6.0, assumed=True,
+    isolate_deficit: float = param(1.5, gt=0, hi=6.0, assumed=True,
                                    doc="also isolate when sum(1 - L(h_i)) over the commanded motors stays "
                                        "at least this for confirm_steps (a missing motor spread over several)")
     isolate_min_gain: float = param(150.0, lo=0, assumed=True,
@@ -142,7 +142,7 @@ class FaultParams:
                                       doc="score margin needed to overrule the EKF's own choice; without one "
                                           "(deficit trigger), over the second best, else it is repeated "
                                           "isolate_retry_s later")
-    isolate_retry_s: float = param(0.01, gt=0, hi=1.0, assumed=True, unit="s",
+    isolate_retry_s: float = param(0.02, gt=0, hi=1.0, assumed=True, unit="s",
                                    doc="wait before repeating an undecided isolation")
     isolate_min_history_s: float = param(0.1, lo=0, hi=1.0, assumed=True, unit="s",
                                          doc="no declaration before this much data since the last reset")
