@@ -54,7 +54,7 @@ class Supervisor:
         n.create_subscription(MotorCommands, T.MOTOR_COMMANDS, self._on_motors, QOS_STREAM)
         self._subscribe_arm(n, T, QOS_STREAM, QOS_LATCHED)
         # landing on a moving target: the ground vehicle's true pose (camera simulation) and the tracker's estimate
-        n.create_subscription(Odometry, "/ground_truth/target", self._on_target_gt, QOS_STREAM)
+        n.create_subscription(Odometry, T.GROUND_TRUTH_TARGET, self._on_target_gt, QOS_STREAM)
         n.create_subscription(TargetState, T.TARGET, self._on_target_est, QOS_STREAM)
         self._odom_n = 0
 

@@ -33,6 +33,7 @@ GROUND_TRUTH_END_EFFECTOR = "/ground_truth/end_effector"  # geometry_msgs/PointS
 GROUND_TRUTH_CONTACT = "/ground_truth/contact_force"  # geometry_msgs/WrenchStamped, world, wall on pen, sim only
 GROUND_TRUTH = "/ground_truth/odometry"   # nav_msgs/Odometry, 100 Hz, sim only, evaluation only
 GROUND_TRUTH_MOTORS = "/ground_truth/motors"  # safemav_interfaces/MotorCommands (actual thrusts), sim only
+GROUND_TRUTH_TARGET = "/ground_truth/target"  # nav_msgs/Odometry, 100 Hz, sim only, evaluation only (landing pattern)
 DIAGNOSTICS = "/diagnostics"              # diagnostic_msgs/DiagnosticArray, 1 Hz per node + on events
 
 SRV_ARM = "/fcu/arm"                      # safemav_interfaces/Arm

@@ -27,7 +27,7 @@ from safemav.common.rosnode import QOS_STREAM, SafemavNode, finite, run_node, s_
 from .render import CameraParams, PatternParams, Renderer, RenderParams, camera_pose
 from .vehicle import GroundVehicleParams, vehicle_params
 
-GROUND_TRUTH_TARGET = "/ground_truth/target"   # nav_msgs/Odometry, 100 Hz, sim only, evaluation only
+GROUND_TRUTH_TARGET = T.GROUND_TRUTH_TARGET
 
 
 @dataclass(frozen=True)
