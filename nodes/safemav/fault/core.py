@@ -145,9 +145,9 @@ class FaultParams:
     isolate_retry_s: float = param(0.02, gt=0, hi=1.0, assumed=True, unit="s",
                                    doc="wait before repeating an undecided isolation")
     isolate_min_history_s: float = param(0.1, lo=0, hi=1.0, assumed=True, unit="s",
-                                         doc="no declaration before this much data since the last reset")
+                                         doc="no declaration (of any kind) before this much data since the last reset")
     isolate_cooldown_s: float = param(0.25, lo=0, hi=5.0, assumed=True, unit="s",
-                                      doc="after the no-failure model won, no new isolation for this long")
+                                      doc="after the no-failure model won, no declaration (of any kind) for this long")
     isolate_max_window_s: float = param(0.25, gt=0, hi=1.0, assumed=True, unit="s",
                                         doc="longest window replayed (also the ring-buffer length)")
     h_min: float = param(-6.0, assumed=True)
