@@ -106,6 +106,15 @@ class FaultParams:
                                     doc="thrust model noise density while a motor reverses")
     reversal_hold_s: float = param(0.25, lo=0, hi=2.0, assumed=True, unit="s",
                                    doc="how long after a reference sign change a motor counts as reversing")
+    stop_thrust_n: float = param(0.1, lo=0, hi=5.0, assumed=True, unit="N",
+                                 doc="|f_ref| below this counts as a commanded stop: from then until "
+                                     "reversal_hold_s after the command rises again the thrust model uses "
+                                     "tau_f_stop / sigma_f_stop (slow spin-down, slow restart; 0 = off)")
+    tau_f_stop: float = param(0.01, gt=0, hi=1.0, assumed=True, unit="s",
+                              doc="thrust time constant around a commanded stop (a property of the motors: "
+                                  "their spin-down / restart, slower than tau_f on many ESCs)")
+    sigma_f_stop: float = param(4.0, gt=0, assumed=True, unit="N/sqrt(Hz)",
+                                doc="thrust model noise density around a commanded stop")
     zero_thrust_n: float = param(0.05, gt=0, hi=1.0, assumed=True, unit="N",
                                  doc="|f_ref| below this does not define a direction")
     gate_sigma: float = param(4.0, gt=1.0, assumed=True, doc="Huber gate on normalised innovations")
@@ -120,7 +129,7 @@ class FaultParams:
     # isolation (not in the thesis): which motor, once the EKF says "a motor"
     isolate: bool = param(True, doc="re-decide a declared failure between the single-motor hypotheses "
                                     "over the window since the onset (see module doc)")
-    isolate_deficit: float = param(1.5, gt=0, hi=6.0, assumed=True,
+    isolate_deficit: float = param(1.2, gt=0, hi=6.0, assumed=True,
                                    doc="also isolate when sum(1 - L(h_i)) over the commanded motors stays "
                                        "at least this for confirm_steps (a missing motor spread over several)")
     isolate_min_gain: float = param(150.0, lo=0, assumed=True,
@@ -217,6 +226,7 @@ class HealthEkf:
         cst[K.C_TAUF], cst[K.C_TAUR], cst[K.C_SIGF], cst[K.C_SIGR] = p.tau_f, p.tau_f_reversal, p.sigma_f, p.sigma_f_reversal
         cst[K.C_MASS], cst[K.C_NSIG], cst[K.C_THR] = v.mass_kg, p.n_sigma, p.fail_threshold
         cst[K.C_MINF], cst[K.C_LMAX] = p.detect_min_thrust_n, p.L_max
+        cst[K.C_STOP], cst[K.C_TAUS], cst[K.C_SIGS] = p.stop_thrust_n, p.tau_f_stop, p.sigma_f_stop
         self._cst = cst
         self._cst_frozen = cst.copy()
         self._cst_frozen[K.C_SIGF] = p.isolate_sigma_f

@@ -301,8 +301,9 @@ def ekf_step(x, P, dt, f_ref, gyro, T_meas, par, Apos, Aneg, tau, sig_f, fixed, 
 
 
 # constants vector of full_step
-(C_FLO, C_FHI, C_ZERO, C_HOLD, C_TAUF, C_TAUR, C_SIGF, C_SIGR, C_MASS, C_NSIG, C_THR, C_MINF, C_LMAX) = range(13)
-NC = 13
+(C_FLO, C_FHI, C_ZERO, C_HOLD, C_TAUF, C_TAUR, C_SIGF, C_SIGR, C_MASS, C_NSIG, C_THR, C_MINF, C_LMAX,
+ C_STOP, C_TAUS, C_SIGS) = range(16)
+NC = 16
 
 
 @njit(cache=True)
@@ -324,13 +325,21 @@ def full_step(x, P, dt, f_ref, gyro, acc_z, par, Apos, Aneg, failed, last_sign, 
         s = 1.0 if v > cst[C_ZERO] else (-1.0 if v < -cst[C_ZERO] else 0.0)
         if s != 0.0 and last_sign[i] != 0.0 and s != last_sign[i]:
             rev_timer[i] = cst[C_HOLD]          # reference changed sign: the motor is reversing
-        else:
+        elif abs(v) < cst[C_STOP] and rev_timer[i] <= 0.0:
+            rev_timer[i] = -cst[C_HOLD]         # commanded to a stop (negative timer): spin-down and
+                                                # restart are slower (f ~ w^2 from rest)
+        elif rev_timer[i] > 0.0:
             rev_timer[i] = max(rev_timer[i] - dt, 0.0)
+        elif rev_timer[i] < 0.0 and abs(v) >= cst[C_STOP]:
+            rev_timer[i] = min(rev_timer[i] + dt, 0.0)
         if s != 0.0:
             last_sign[i] = s
         if rev_timer[i] > 0.0:
             tau[i] = cst[C_TAUR]
             sgf[i] = cst[C_SIGR]
+        elif rev_timer[i] < 0.0:
+            tau[i] = cst[C_TAUS]
+            sgf[i] = cst[C_SIGS]
         else:
             tau[i] = cst[C_TAUF]
             sgf[i] = cst[C_SIGF]
