@@ -21,22 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from . import ROOT
+from .runs import run_once
 
 WIND = {"none": [], "gusts": ["sim.plant.wind.steady_mps=[1.0,0.5,0.0]", "sim.plant.wind.gust_sigma_mps=[0.8,0.8,0.3]"]}
-
-
-def _run(scenario: str, seed: int, sets: list[str], out: Path) -> dict:
-    from .cli import build_parser
-    from .scenario import run_scenario
-    args = build_parser().parse_args(["sim", scenario, "--seed", str(seed), "--out", str(out), "--quiet"]
-                                     + sum((["--set", s] for s in sets), []))
-    code = run_scenario(args)
-    try:
-        doc = json.loads((out / "metrics.json").read_text())
-    except (OSError, ValueError):
-        doc = {"completed": False, "metrics": {}}
-    doc["exit_code"] = code
-    return doc
 
 
 def faults(a) -> list[dict]:
@@ -46,7 +33,7 @@ def faults(a) -> list[dict]:
         out = a.out / f"{sc}-m{motor}-s{seed}-{wind}"
         print(f"[{k}/{len(combos)}] {sc} motor {motor} seed {seed} wind {wind}", flush=True)
         sets = [f"sim.fault.motor={motor}"] + WIND[wind]
-        doc = _run(sc, seed, sets, out)
+        doc = run_once(sc, seed, out, sets)
         m = doc.get("metrics", {})
         rows.append({"scenario": sc, "motor": motor, "seed": seed, "wind": wind, "completed": doc.get("completed"),
                      "recovered": m.get("recovered"), "detection_delay_s": m.get("detection_delay_s"),

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from . import ROOT
+from .runs import run_once
 
 # Table 3.1: average target velocity, e_xy [cm], duration [s], outcome
 THESIS = [(1.3, 2.5, 5.1, "S"), (1.7, 11.8, 4.8, "S"), (2.0, 5.2, 5.6, "S"), (2.0, 30.6, 7.7, "S"),
@@ -31,27 +32,13 @@ WIND = {"none": [],
         "gusts": ["sim.plant.wind.steady_mps=[1.0,0.5,0.0]", "sim.plant.wind.gust_sigma_mps=[0.8,0.8,0.3]"]}
 
 
-def _run(speed: float, seed: int, sets: list[str], out: Path, record: bool) -> dict:
-    from .cli import build_parser
-    from .scenario import run_scenario
-    argv = ["sim", "landing", "--seed", str(seed), "--out", str(out), "--quiet", "--set", f"target.speed={speed}"]
-    argv += sum((["--set", s] for s in sets), []) + ([] if record else ["--no-record"])
-    code = run_scenario(build_parser().parse_args(argv))
-    try:
-        doc = json.loads((out / "metrics.json").read_text())
-    except (OSError, ValueError):
-        doc = {"completed": False, "metrics": {}}
-    doc["exit_code"] = code
-    return doc
-
-
 def campaign(a) -> list[dict]:
     rows = []
     combos = list(itertools.product(a.winds, a.seeds, a.speeds))
     for k, (wind, seed, speed) in enumerate(combos, 1):
         out = a.out / f"v{speed:g}-s{seed}-{wind}-{k}"
         print(f"[{k}/{len(combos)}] target {speed:g} m/s, seed {seed}, wind {wind}", flush=True)
-        doc = _run(speed, seed, WIND[wind], out, a.record)
+        doc = run_once("landing", seed, out, [f"target.speed={speed}"] + WIND[wind], a.record)
         m = doc.get("metrics", {})
         e = m.get("landing_e_xy_m")
         row = {"speed_mps": speed, "seed": seed, "wind": wind, "completed": bool(doc.get("completed")),

@@ -19,9 +19,9 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-import yaml
 
 from . import ROOT
+from .runs import run_doc
 
 GRAPHS = {"lmpc": "sim_lmpc", "nmpc": "sim_nmpc"}
 
@@ -50,30 +50,13 @@ def scenario_doc(controller: str, speed: float, a) -> dict:
             "duration_s": round(dur, 1), "end_state": "Hold", "end_hold_s": 0.5, "evaluate": "aabm"}
 
 
-def _run(doc: dict, seed: int, out: Path) -> dict:
-    from .cli import build_parser
-    from .scenario import run_scenario
-    out.mkdir(parents=True, exist_ok=True)
-    sc = out / f"{out.name}.yaml"
-    sc.write_text(yaml.safe_dump(doc, sort_keys=False))
-    args = build_parser().parse_args(["sim", str(sc), "--seed", str(seed), "--out", str(out), "--quiet",
-                                      "--no-record"])
-    code = run_scenario(args)
-    try:
-        res = json.loads((out / "metrics.json").read_text())
-    except (OSError, ValueError):
-        res = {"completed": False, "metrics": {}}
-    res["exit_code"] = code
-    return res
-
-
 def campaign(a) -> list[dict]:
     rows = []
     combos = [(s, c) for s in a.speeds for c in a.controllers]
     for k, (speed, ctl) in enumerate(combos, 1):
         out = a.out / f"{ctl}-v{speed:g}"
         print(f"[{k}/{len(combos)}] {ctl} at {speed:g} m/s", flush=True)
-        res = _run(scenario_doc(ctl, speed, a), a.seed, out)
+        res = run_doc(scenario_doc(ctl, speed, a), a.seed, out)
         m = res.get("metrics", {})
         e = m.get("aabm_max_abs_err_xyz_m") or [None] * 3
         r = m.get("aabm_rmse_xyz_m") or [None] * 3

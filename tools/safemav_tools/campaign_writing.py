@@ -19,9 +19,9 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-import yaml
 
 from . import ROOT
+from .runs import run_doc
 
 # gusts: indoor air movement / rotor wash off the wall (ASSUMED), not in the thesis's runs
 WIND = {"none": [], "gusts": ["sim.plant.wind.gust_sigma_mps=[0.3,0.3,0.1]"]}
@@ -43,23 +43,6 @@ def scenario_doc(text: str, speed: float, size: float, accel: float, wind: str =
     return {"description": f"writing {text!r} at {speed * 100:g} cm/s, {size * 100:g} cm", "graph": "sim_writing",
             "set": sets, "duration_s": round(d + 45.0, 1), "end_state": "Landed", "end_hold_s": 1.0,
             "evaluate": "writing"}
-
-
-def _run(doc: dict, seed: int, out: Path) -> dict:
-    from .cli import build_parser
-    from .scenario import run_scenario
-    out.mkdir(parents=True, exist_ok=True)
-    sc = out / f"{out.name}.yaml"
-    sc.write_text(yaml.safe_dump(doc, sort_keys=False))
-    args = build_parser().parse_args(["sim", str(sc), "--seed", str(seed), "--out", str(out), "--quiet",
-                                      "--no-record"])
-    code = run_scenario(args)
-    try:
-        res = json.loads((out / "metrics.json").read_text())
-    except (OSError, ValueError):
-        res = {"completed": False, "metrics": {}}
-    res["exit_code"] = code
-    return res
 
 
 def _slug(text: str) -> str:
@@ -151,7 +134,7 @@ def main(argv: list[str]) -> int:
         acc = v * a.accel_ratio
         name = f"{_slug(text)}-v{v * 1000:.0f}-h{h * 1000:.0f}" + ("" if a.wind == "none" else f"-{a.wind}")
         print(f"[{k}/{len(combos)}] {text} at {v * 100:g} cm/s, {h * 100:g} cm", flush=True)
-        res = _run(scenario_doc(text, v, h, acc, a.wind), a.seed, out / name)
+        res = run_doc(scenario_doc(text, v, h, acc, a.wind), a.seed, out / name)
         m = res.get("metrics", {})
         row = {"text": text, "speed_cmps": round(v * 100, 2), "size_cm": round(h * 100, 1), "accel_cmps2": round(acc * 100, 2),
                "wind": a.wind, "completed": bool(res.get("completed")), "run": name}
