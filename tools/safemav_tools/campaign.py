@@ -65,7 +65,7 @@ def _boxplots(rows: list[dict], out: Path) -> Path:
     for ax, key, lab in ((axs[0], "detection_delay_s", "detection delay [s]"), (axs[1], "altitude_loss_m", "altitude loss [m]")):
         groups = sorted({r["scenario"] for r in rows})
         data = [[r[key] for r in rows if r["scenario"] == g and r[key] is not None] for g in groups]
-        ax.boxplot(data, labels=[g.replace("motor_failure_", "") for g in groups])
+        ax.boxplot(data, tick_labels=[g.replace("motor_failure_", "") for g in groups])
         ax.set_ylabel(lab)
     fig.tight_layout()
     p = out / "campaign_boxplots.png"
