@@ -133,3 +133,32 @@ def test_preflight_refuses_to_arm_with_a_reason_and_starts_once_it_passes():
     from safemav.mission.core import preflight
     why = preflight(p, v2)
     assert any("heartbeat" in w for w in why) and any("battery" in w for w in why) and any("state" in w for w in why)
+
+
+def test_auto_start_retries_refused_preflight_then_gives_up_and_leaves_it_to_the_operator():
+    p = P.build(MissionParams, {"start_timeout_s": (5.0, "test")})
+    m = Mission(p)
+    v = VehicleView(np.zeros(3), np.zeros(3), 0.0, armed=False, offboard=False, connected=False,
+                    pos_std_m=0.3, state_age_s=0.01)
+    for k in range(40):                         # 2 s without a heartbeat: the auto-start clock has not begun
+        out = m.update(k * 0.05, v)
+    assert m.state == IDLE and "heartbeat" in out.reason
+    v.connected = True
+    for k in range(40, 100):                    # connected at t = 2 s; refused (not converged) until t = 5 s
+        out = m.update(k * 0.05, v)
+    assert m.state == IDLE and "estimator not converged" in out.reason and "retries until t = 8 s" in out.reason
+    v.pos_std_m = 0.01                          # converged within the window: it starts by itself
+    out = m.update(5.0, v)
+    assert m.state == ARMING and out.request_arm is True
+
+    m = Mission(p)
+    v.pos_std_m = 0.3
+    for k in range(200):                        # never converges: gives up at t = 1 + 5 s
+        out = m.update(k * 0.05, v)
+    assert m.state == IDLE and out.reason.startswith("auto-start gave up after 5 s") and out.request_arm is None
+    v.pos_std_m = 0.01                          # a later pass does not arm by surprise ...
+    for k in range(200, 240):
+        out = m.update(k * 0.05, v)
+    assert m.state == IDLE and out.request_arm is None
+    ok, _ = m.command(12.0, "start")            # ... the operator starts it
+    assert ok and m.state == ARMING

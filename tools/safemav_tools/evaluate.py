@@ -448,7 +448,12 @@ def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
     if estimated:
         m["evaluated_on"] = "state estimate (no ground truth)"
     settle = float(sc.get("evaluate_after_s", 0.0))
-    m.update(tracking(series, t0=settle))
+    t_takeoff = next((t for t, st, _ in series.get("mission", []) if st == "TakeOff"), None)
+    m["took_off"] = bool(len(gt) and gt[:, 3].max() > 0.3)
+    if t_takeoff is not None:
+        settle = max(settle, t_takeoff)     # sitting on the ground before the start is not tracking
+    if m["took_off"] or estimated:
+        m.update(tracking(series, t0=settle))
     m.update(solver(series, "nmpc"))
     m.update(solver(series, "alloc"))
     m.update(solver(series, "mpc"))
@@ -476,7 +481,7 @@ def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
 
 def _passed(kind, m, sc) -> bool:
     req = sc.get("require", {})
-    ok = True
+    ok = m.get("took_off", True) or not sc.get("flies", True)
     for key, rule in req.items():
         v = m.get(key)
         if v is None:
@@ -569,7 +574,8 @@ def _fmt(v) -> str:
     return str(v)
 
 
-SUMMARY_KEYS = ["simulated_s", "real_time_factor", "hover_rmse_m", "position_rmse_m", "position_max_err_m",
+SUMMARY_KEYS = ["simulated_s", "real_time_factor", "startup_s", "took_off", "hover_rmse_m", "position_rmse_m",
+                "position_max_err_m",
                 "settle_time_s", "max_accel_mps2", "overshoot_m", "detection_delay_s", "altitude_loss_m",
                 "recovered", "recovery_time_s", "false_positives", "post_failure_position_rmse_m", "landed",
                 "nmpc_solve_median_ms", "nmpc_solve_p99_ms", "nmpc_deadline_misses", "nmpc_fallbacks",

@@ -142,6 +142,7 @@ class Launcher:
         self.log_dir = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="safemav-logs-"))
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self._tmp = tempfile.TemporaryDirectory(prefix="safemav-spec-")
+        self._up: set[str] = set()
 
     def start(self) -> None:
         for spec in self.procs:
@@ -155,6 +156,23 @@ class Launcher:
             self.children.append((spec, child))
         # which processes belong to this run (a user, or a test, can check that none is left)
         (self.log_dir / "pids.json").write_text(json.dumps({s.name: c.pid for s, c in self.children}))
+
+    def not_up(self) -> list[str]:
+        """Processes that have not yet built all their nodes (their log has no "node(s) up" line yet).
+        A cold start fills the JIT caches in the node constructors: this can take a minute."""
+        waiting = []
+        for spec, _ in self.children:
+            if spec.name in self._up:
+                continue
+            try:
+                text = (self.log_dir / f"{spec.name}.log").read_text(errors="replace")
+            except OSError:
+                text = ""
+            if f"process {spec.name}: " in text and " node(s) up: " in text:
+                self._up.add(spec.name)
+            else:
+                waiting.append(spec.name)
+        return waiting
 
     def dead(self) -> list[tuple[str, int]]:
         return [(s.name, c.returncode) for s, c in self.children if c.poll() is not None]

@@ -84,7 +84,7 @@ def run_scenario(args) -> int:
         auto = []
         if "sim" in node_names:
             auto += [f"sim.seed={args.seed}", f"sim.lockstep={'false' if args.realtime else 'true'}",
-                     f"sim.realtime={'true' if args.realtime else 'false'}"]
+                     f"sim.realtime={'true' if args.realtime else 'false'}", "sim.hold_start=true"]
         if "target" in node_names:                 # the ground vehicle / camera simulation follows the run's seed
             auto += [f"target.seed={args.seed}"]
         if "recorder" in node_names and not args.no_record:
@@ -126,7 +126,7 @@ def run_scenario(args) -> int:
         print(f"safemav: scenario {name} (seed {args.seed}, {duration:g} s simulated) → {out}")
     for p in procs:
         print(f"  process {p.name:<10} {', '.join(n.name for n in p.nodes)}")
-    t_wall0 = time.monotonic()
+    t_wall0 = t_launch = time.monotonic()
     interrupted = threading.Event()
     import signal
     old_int = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
@@ -134,6 +134,12 @@ def run_scenario(args) -> int:
     failure = None
     try:
         launcher.start()
+        held = any(n.name == "sim" and n.overrides.get("hold_start") for p in procs for n in p.nodes)
+        if held:
+            failure = _start_when_up(launcher, sup, interrupted, args.quiet, float(sc.get("startup_limit_s", 300)))
+            if failure:
+                raise _Abort()
+            t_wall0 = time.monotonic()          # the wall-clock limit counts from the simulator's start
         wall_limit = float(sc.get("wall_limit_s", 60 + 30 * duration)) if not real else float("inf")
         end_state = sc.get("end_state")
         last_print = 0.0
@@ -164,6 +170,8 @@ def run_scenario(args) -> int:
                 last_print = w                      # a terminal gets one live line, a log a line every 10 s
                 sys.stdout.write(("\r" if tty else "") + sup.progress_line(duration, w) + (" " * 4 if tty else "\n"))
                 sys.stdout.flush()
+    except _Abort:
+        pass
     finally:
         codes = launcher.stop()
         signal.signal(signal.SIGINT, old_int)
@@ -182,12 +190,16 @@ def run_scenario(args) -> int:
     except Exception as e:  # an evaluation bug must not hide the run's outcome
         metrics = {"evaluation_error": repr(e)}
         completed = False
+    metrics["startup_s"] = t_wall0 - t_launch        # launch to the simulator's start (node construction)
     metrics["process_exit_codes"] = codes
     metrics["fcu_connected"] = any(row[1] for row in series.get("fcu", []))
     metrics["mission_last_state"] = sup.mission_state
     metrics["mission_last_reason"] = sup.mission_reason
     if failure:
         metrics["failure"] = failure
+    elif not metrics.get("took_off", True) and sc.get("flies", True) and not real:
+        metrics["failure"] = (f"the vehicle never took off (mission {sup.mission_state or 'silent'}: "
+                              f"{sup.mission_reason or 'no mission state received'})")
     try:
         import numpy as np
         np.savez_compressed(out / "series.npz", **{k: v for k, v in series.items() if isinstance(v, np.ndarray)})
@@ -208,6 +220,48 @@ def run_scenario(args) -> int:
     if real:                                # scenario requirements are simulation acceptance criteria
         return 0 if completed else 1
     return 0 if completed and metrics.get("passed", True) else 1
+
+
+class _Abort(Exception):
+    """The run cannot start (the reason is in ``failure``)."""
+
+
+def _start_when_up(launcher, sup, interrupted, quiet: bool, limit_s: float) -> str | None:
+    """Wait until every process has built its nodes, then start the held simulator's clock.
+
+    A cold start (a fresh clone, JIT caches still empty) spends tens of seconds in the node
+    constructors; with the clock held, none of it is mission time.  Returns None or why not."""
+    t0 = time.monotonic()
+    last = -1e9
+    tty = sys.stdout.isatty()
+    while True:
+        sup.spin(0.1)
+        dead = launcher.dead()
+        if dead:
+            nm, code = dead[0]
+            print(f"\nsafemav: process {nm} exited with code {code} while starting; its log ends with:\n"
+                  f"{launcher.log_tail(nm)}", file=sys.stderr)
+            return f"process {nm} exited with code {code} while starting"
+        if interrupted.is_set():
+            return "interrupted"
+        waiting = launcher.not_up()
+        w = time.monotonic() - t0
+        if not waiting:
+            break
+        if w > limit_s:
+            return f"process(es) {', '.join(waiting)} not up after {limit_s:.0f} s (see their logs)"
+        if not quiet and w - last > (1.0 if tty else 10.0):
+            last = w
+            sys.stdout.write(("\r" if tty else "") + f"starting: waiting for {', '.join(waiting)} ({w:.0f} s; "
+                             "the first run after a clone fills the JIT caches)" + (" " * 4 if tty else "\n"))
+            sys.stdout.flush()
+    why = sup.start_sim(timeout_s=30.0)
+    if why:
+        return why
+    if not quiet:
+        sys.stdout.write(("\r" if tty else "") + f"started: every process up after {time.monotonic() - t0:.1f} s"
+                         + (" " * 40 if tty else "") + "\n")
+    return None
 
 
 def _jsonable(o):

@@ -163,6 +163,28 @@ class Supervisor:
         while time.monotonic() < end:
             self.ex.spin_once(timeout_sec=max(0.0, min(0.01, end - time.monotonic())))
 
+    def start_sim(self, timeout_s: float = 30.0) -> str | None:
+        """Call the held simulator's start service. Returns None when started, else why not."""
+        from std_srvs.srv import Trigger
+
+        from safemav.common import topics as T
+        cli = self.node.create_client(Trigger, T.SRV_SIM_START)
+        try:
+            end = time.monotonic() + timeout_s
+            while not cli.service_is_ready():
+                if time.monotonic() > end:
+                    return f"the simulator's {T.SRV_SIM_START} service did not appear within {timeout_s:.0f} s"
+                self.spin(0.05)
+            fut = cli.call_async(Trigger.Request())
+            while not fut.done():
+                if time.monotonic() > end:
+                    return f"{T.SRV_SIM_START} did not answer within {timeout_s:.0f} s"
+                self.spin(0.02)
+            res = fut.result()
+            return None if res is not None and res.success else f"{T.SRV_SIM_START} refused: {getattr(res, 'message', '')}"
+        finally:
+            self.node.destroy_client(cli)
+
     def sim_time(self) -> float:
         return max(self.t_clock, self._now() if self.t_clock == 0.0 else self.t_clock)
 

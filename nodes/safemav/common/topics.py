@@ -39,6 +39,7 @@ DIAGNOSTICS = "/diagnostics"              # diagnostic_msgs/DiagnosticArray, 1 H
 SRV_ARM = "/fcu/arm"                      # safemav_interfaces/Arm
 SRV_MISSION = "/mission/command"          # safemav_interfaces/SetMissionMode
 SRV_INJECT_FAULT = "/sim/inject_fault"    # safemav_interfaces/InjectFault (sim only)
+SRV_SIM_START = "/sim/start"              # std_srvs/Trigger (sim only): start the clock of a held simulator
 
 WORLD_FRAME = "world"
 BODY_FRAME = "body"

@@ -35,7 +35,10 @@ class MissionParams:
                          doc="landing: the moving-target landing of thesis 3.6.3 (safemav.mission.landing)")
     landing: LandingParams = section(LandingParams)
     auto_start: bool = param(True, doc="start by itself once the vehicle is connected")
-    start_delay_s: float = param(1.0, lo=0, hi=600, unit="s")
+    start_delay_s: float = param(1.0, lo=0, hi=600, unit="s", doc="auto-start: wait this long after the vehicle is connected")
+    start_timeout_s: float = param(60.0, gt=0, hi=3600, unit="s",
+                                   doc="auto-start: retry refused pre-flight checks this long (an estimator still "
+                                       "converging, a link still coming up), then leave the start to the operator")
     arm_timeout_s: float = param(10.0, gt=0, hi=120, unit="s")
     takeoff_altitude_m: float = param(2.0, gt=0.2, hi=50, unit="m")
     takeoff_speed_mps: float = param(0.6, gt=0, hi=5, unit="m/s")
@@ -254,15 +257,24 @@ class Mission:
         self._view = view
         self._changed = False
         self._arm_request = None if self.state != ARMING else self._arm_request
-        if self._t_first is None:
-            self._t_first = t
+        if self._t_first is None and view.connected:
+            self._t_first = t                   # auto-start counts from the first tick with a connected vehicle
         if self.state == IDLE:
             if view.connected and p.auto_start and not self._auto_done and t - self._t_first >= p.start_delay_s:
-                ok, _ = self.command(t, "start")
-                # auto-start once it passed the pre-flight checks; after a failed start the operator decides
-                self._auto_done = ok
-            elif view.connected and not self._auto_done and not self.reason.startswith("pre-flight"):
+                # retry while the pre-flight checks refuse, until start_timeout_s; then the operator decides
+                ok, why = self.command(t, "start")
+                give_up = self._t_first + p.start_delay_s + p.start_timeout_s
+                if ok:
+                    self._auto_done = True
+                elif t >= give_up:
+                    self._auto_done = True
+                    self.reason = f"auto-start gave up after {p.start_timeout_s:g} s: {why}"
+                else:
+                    self.reason = f"{why} (auto-start retries until t = {give_up:.0f} s)"
+            elif view.connected and not self._auto_done:
                 self.reason = "ready" if not p.auto_start else f"starting in {p.start_delay_s - (t - self._t_first):.1f} s"
+            elif not view.connected and not self._auto_done:
+                self.reason = "waiting for the flight controller's heartbeat"
             self.traj = Trajectory.hold(t, view.r_WB, view.yaw)
         elif self.state == ARMING:
             self.traj = Trajectory.hold(t, view.r_WB, view.yaw)

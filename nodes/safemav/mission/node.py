@@ -58,6 +58,7 @@ class MissionNode(SafemavNode):
         self.t_odom = None
         self.pos_std = float("inf")
         self._last_reason = ""
+        self._t_refusal = -math.inf
         if self.p.mission == "landing":
             self.create_subscription(TargetState, T.TARGET, self._on_target, QOS_STREAM)
         self.create_service(SetMissionMode, T.SRV_MISSION, self._on_command)
@@ -149,8 +150,11 @@ class MissionNode(SafemavNode):
             self.state_pub.publish(m)
         if out.changed:
             self.diag.event(0, f"{out.previous} -> {out.state}: {out.reason}")
-        elif out.reason != self._last_reason and out.reason.startswith("pre-flight"):
-            self.diag.event(1, f"refusing to arm: {out.reason}")
+        elif out.reason != self._last_reason and out.reason.startswith("pre-flight") and t - self._t_refusal >= 5.0:
+            self.diag.event(1, f"refusing to arm: {out.reason}")      # retried every tick: said every 5 s at most
+            self._t_refusal = t
+        elif out.reason != self._last_reason and out.reason.startswith("auto-start gave up"):
+            self.diag.event(2, out.reason)
         self._last_reason = out.reason
         self.diag.status(0, out.state)
         self._handle_arm(out.request_arm)

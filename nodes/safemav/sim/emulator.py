@@ -188,6 +188,10 @@ class Px4Emulator:
     def t(self) -> float:
         return self.plant.t
 
+    @property
+    def running(self) -> bool:
+        return self._thread is not None
+
     def inject_fault(self, motor_index: int, efficiency: float, at_time: float | None = None) -> None:
         """Thread-safe: applied at the start of the next tick."""
         self._ops.put(lambda: self.plant.inject_fault(motor_index, efficiency, at_time))

@@ -18,6 +18,7 @@ from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from safemav_interfaces.msg import MotorCommands
 from safemav_interfaces.srv import InjectFault
+from std_srvs.srv import Trigger
 
 from safemav.common import topics as T
 from safemav.common.params import param, section
@@ -59,6 +60,9 @@ class SimNodeParams(SimConfig):
     bind_port: int = param(0, lo=0, hi=65535, doc="local UDP port of the emulator (0 = any free port)")
     truth_every: int = param(1, lo=1, hi=100, doc="publish ground truth every n-th 10 ms tick")
     speed_factor_unarmed: float = param(1.0, lo=0, hi=100, doc="free-run speed before OFFBOARD (x real time)")
+    hold_start: bool = param(False, doc="keep the clock at 0 until /sim/start is called (the scenario runner "
+                                        "calls it once every process of the graph is up, so that a cold start "
+                                        "— JIT caches being filled — does not eat the mission's time)")
 
 
 class SimNode(SafemavNode):
@@ -96,8 +100,24 @@ class SimNode(SafemavNode):
         if p.arm.enabled:
             self._init_arm(p.arm, ep.tick_s)
         self._publish_clock(self.plant.t)
+        self.create_service(Trigger, T.SRV_SIM_START, self._on_start)
+        if p.hold_start:
+            self.diag.status(0, f"held at t = 0 until {T.SRV_SIM_START} is called")
+        else:
+            self._start()
+
+    def _start(self) -> None:
         self.emu.start()
         self.diag.status(0, f"running, emulator on udp {self.emu.port}")
+
+    def _on_start(self, req, resp):
+        if self.emu.running:
+            resp.success, resp.message = True, f"already running (t = {self.plant.t:.2f} s)"
+            return resp
+        self._start()
+        self.diag.event(0, "clock started")
+        resp.success, resp.message = True, "started"
+        return resp
 
     # called in the emulator thread after every 10 ms tick
     def _on_tick(self, info: TickInfo) -> None:

@@ -1,0 +1,35 @@
+"""The scenario evaluator: a run whose vehicle never left the ground is a failure with a reason, not a
+tracking error of hundreds of metres; tracking counts from the take-off."""
+import numpy as np
+
+from safemav_tools import evaluate as E
+
+
+def _series(z_of_t, t_takeoff=None):
+    t = np.arange(0.0, 20.0, 0.01)
+    z = z_of_t(t)
+    gt = np.zeros((len(t), 11))
+    gt[:, 0], gt[:, 3], gt[:, 7] = t, z, 1.0
+    ref = gt[::5, :8].copy()
+    ref[:, 3] = np.where(t[::5] >= (t_takeoff or 0.0), 2.0, 0.0) if t_takeoff is not None else 0.0
+    ref[:, 1] = np.where(t[::5] < (t_takeoff or 0.0), 300.0, 0.0)   # nonsense before the start is not scored
+    mission = [(0.0, "Idle", "pre-flight checks failed: no fresh state estimate")]
+    if t_takeoff is not None:
+        mission += [(t_takeoff - 0.5, "Arming", "start"), (t_takeoff, "TakeOff", "armed in offboard")]
+    s = {k: np.zeros((0, 1)) for k in ("health", "nmpc", "alloc", "mpc", "motors", "odom")}
+    return dict(s, gt=gt, ref=ref, mission=mission, events=[], fcu=[])
+
+
+SC = {"_name": "t", "duration_s": 20, "end_state": "Landed"}
+
+
+def test_a_vehicle_that_never_took_off_fails_without_a_tracking_error():
+    m = E.evaluate("generic", _series(lambda t: np.full_like(t, 0.1)), SC, wall_s=20.0)
+    assert m["took_off"] is False and m["passed"] is False
+    assert "position_rmse_m" not in m
+
+
+def test_tracking_is_scored_from_the_take_off():
+    m = E.evaluate("generic", _series(lambda t: np.where(t >= 5.0, 2.0, 0.1), t_takeoff=5.0), SC, wall_s=20.0)
+    assert m["took_off"] is True and m["passed"] is True
+    assert m["position_rmse_m"] < 0.05                  # the 300 m "reference" before the take-off is not in it
