@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 from nav_msgs.msg import Odometry
-from safemav_interfaces.msg import MotorCommands, MotorHealth
+from safemav_interfaces.msg import FcuState, MotorCommands, MotorHealth
 from sensor_msgs.msg import Imu
 
 from safemav.common import topics as T
-from safemav.common.rosnode import QOS_STREAM, s_to_stamp
+from safemav.common.rosnode import QOS_LATCHED, QOS_STREAM, s_to_stamp
 from safemav.fault.node import FaultNode
 from safemav.record.node import RecorderNode
 from safemav.record.replay import replay
@@ -64,13 +64,16 @@ def test_replayed_inputs_reproduce_the_fault_monitor_output(ros, tmp_path):
     path = tmp_path / "fault.mcap"
     inputs = [T.IMU, T.MOTOR_COMMANDS, T.ODOMETRY]
     fault = ros.add(CountingFault(context=ros.context))
-    rec = ros.add(RecorderNode(overrides={"path": str(path), "topics": " ".join(inputs + [T.MOTOR_HEALTH]),
+    # the monitor runs while the flight controller reports armed (latched /fcu/state, recorded too)
+    fcu = ros.node("fcu").create_publisher(FcuState, T.FCU_STATE, QOS_LATCHED)
+    fcu.publish(FcuState(connected=True, armed=True, mode="OFFBOARD", imu_rate_hz=400.0))
+    rec = ros.add(RecorderNode(overrides={"path": str(path), "topics": " ".join(inputs + [T.MOTOR_HEALTH, T.FCU_STATE]),
                                           "discovery_period_s": 0.1}, context=ros.context))
     feeder = ros.node("inputs")
     pubs = {t: feeder.create_publisher(c, t, QOS_STREAM)
             for t, c in ((T.IMU, Imu), (T.MOTOR_COMMANDS, MotorCommands), (T.ODOMETRY, Odometry))}
     assert ros.spin_until(lambda: all(p.get_subscription_count() >= 2 for p in pubs.values())
-                          and set(inputs + [T.MOTOR_HEALTH]) <= set(rec.subs), 15)
+                          and set(inputs + [T.MOTOR_HEALTH, T.FCU_STATE]) <= set(rec.subs) and fault.armed, 15)
     ros.spin_for(0.3)
     sent = {t: 0 for t in inputs}
     for topic, msg in _inputs():
@@ -94,11 +97,53 @@ def test_replayed_inputs_reproduce_the_fault_monitor_output(ros, tmp_path):
     def step(topic, log_ns, data):
         steps[topic] += 1
         assert ros.spin_until(lambda: again.handled[topic] >= steps[topic], 5)
-    res = replay(path, ros.context, topics=inputs, lockstep=True, on_message=step, wait_for=inputs)
-    assert res.published == sent
+    def step_or_fcu(topic, log_ns, data):
+        if topic == T.FCU_STATE:
+            assert ros.spin_until(lambda: again.armed, 5)
+        else:
+            step(topic, log_ns, data)
+    res = replay(path, ros.context, topics=inputs + [T.FCU_STATE], lockstep=True, on_message=step_or_fcu,
+                 wait_for=inputs + [T.FCU_STATE])
+    assert res.published == dict(sent, **{T.FCU_STATE: 1})
     assert ros.spin_until(lambda: len(out) >= len(live["t"]), 10)
     assert len(out) == len(live["t"])
     np.testing.assert_array_equal([list(m.health) for m in out], live["health"])
     np.testing.assert_array_equal([list(m.health_upper) for m in out], live["health_upper"])
     np.testing.assert_array_equal([list(m.thrust_est_n) for m in out], live["thrust_est_n"])
     assert np.all(live["health"] > 0.5)  # a healthy hover: nothing declared failed
+
+
+def test_the_monitor_runs_only_while_armed(ros):
+    """Disarmed motors are stopped whatever f_r says (the allocation keeps computing on the ground): no
+    health estimate, no declaration then; arming starts it, disarming pauses it."""
+    fault = ros.add(CountingFault(context=ros.context))
+    feeder = ros.node("inputs")
+    pubs = {t: feeder.create_publisher(c, t, QOS_STREAM)
+            for t, c in ((T.IMU, Imu), (T.MOTOR_COMMANDS, MotorCommands), (T.ODOMETRY, Odometry))}
+    fcu = feeder.create_publisher(FcuState, T.FCU_STATE, QOS_LATCHED)
+    out: list[MotorHealth] = []
+    feeder.create_subscription(MotorHealth, T.MOTOR_HEALTH, out.append, 1000)
+    assert ros.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values())
+                          and fcu.get_subscription_count() >= 1, 15)
+    msgs = _inputs(n_imu=600)
+    sent = {t: 0 for t in pubs}
+
+    def feed(part):
+        for topic, msg in part:
+            sent[topic] += 1
+            pubs[topic].publish(msg)
+            assert ros.spin_until(lambda: fault.handled[topic] >= sent[topic], 5)
+    fcu.publish(FcuState(connected=True, armed=False, mode="POSCTL", imu_rate_hz=400.0))
+    feed(msgs[:600])
+    ros.spin_for(0.2)
+    assert out == []                                   # disarmed: nothing estimated
+    fcu.publish(FcuState(connected=True, armed=True, mode="OFFBOARD", imu_rate_hz=400.0))
+    assert ros.spin_until(lambda: fault.armed, 5)
+    feed(msgs[600:1200])
+    assert ros.spin_until(lambda: len(out) > 100, 5)
+    fcu.publish(FcuState(connected=True, armed=False, mode="OFFBOARD", imu_rate_hz=400.0))
+    assert ros.spin_until(lambda: not fault.armed, 5)
+    n = len(out)
+    feed(msgs[1200:])
+    ros.spin_for(0.2)
+    assert len(out) == n                               # disarmed again: paused

@@ -17,7 +17,7 @@ from safemav.common.params import param
 from safemav.common.rosconv import fill_odometry
 from safemav.common.rosnode import ERROR, OK, QOS_STREAM, WARN, SafemavNode, run_node, stamp_to_s
 
-from .core import Eskf
+from .core import Eskf, warmup
 from .params import EstimationParams
 
 LEVEL = {"ok": OK, "init": WARN, "degraded": WARN, "lost": ERROR}
@@ -34,6 +34,7 @@ class EstimationNode(SafemavNode):
 
     def __init__(self, overrides: dict | None = None, **kwargs):
         super().__init__("estimation", overrides=overrides, **kwargs)
+        warmup()                # the numba kernels compile (cold cache: seconds) now, not in the first IMU callback
         self.core = Eskf(self.p)
         self.pub = self.create_publisher(Odometry, T.ODOMETRY, QOS_STREAM)
         self.create_subscription(Imu, T.IMU, self._on_imu, QOS_STREAM)

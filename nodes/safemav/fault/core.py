@@ -253,8 +253,15 @@ class HealthEkf:
         self._nosave_x = np.zeros((0, K.NX))
         self._nosave_P = np.zeros((0, K.NX, K.NX))
         self.reset()
-        # JIT warm-up / cache load here, not in the first 400 Hz tick
-        self.step(0.0025, np.full(N_MOTORS, v.hover_thrust_n / N_MOTORS), np.zeros(3), 9.81)
+        # JIT warm-up / cache load here, not in the first 400 Hz tick nor in the first isolation (on a
+        # cold cache the replay kernel compiles for seconds: it must not do so while a motor is failing)
+        f_hover = np.full(N_MOTORS, v.hover_thrust_n / N_MOTORS)
+        self.step(0.0025, f_hover, np.zeros(3), 9.81)
+        if p.isolate:
+            for _ in range(int(p.isolate_min_history_s / 0.0025) + 2):
+                self.step(0.0025, f_hover, np.zeros(3), 9.81)
+            self._isolate(0)
+            self.last_isolation = None
         self.n_rejected = 0
         self.reset()
 

@@ -1,7 +1,7 @@
 """Fault node: the motor-health EKF at IMU rate (thesis 4.7).
 
 Inputs: /imu (gyro and body-z specific force), /motor_commands (the allocation's reference thrusts
-f_r), /odometry (to remove the estimator's gyro bias).  Output: /motor_health with L(h) ± 3σ and the
+f_r), /odometry (to remove the estimator's gyro bias), /fcu/state (it runs while armed only).  Output: /motor_health with L(h) ± 3σ and the
 latched failed flags; a detection is a /diagnostics event.
 """
 from __future__ import annotations
@@ -10,12 +10,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from nav_msgs.msg import Odometry
-from safemav_interfaces.msg import MotorCommands, MotorHealth
+from safemav_interfaces.msg import FcuState, MotorCommands, MotorHealth
 from sensor_msgs.msg import Imu
 
 from safemav.common import topics as T
 from safemav.common.params import param
-from safemav.common.rosnode import ERROR, OK, QOS_STREAM, SafemavNode, finite, run_node, stamp_to_s
+from safemav.common.rosnode import ERROR, OK, QOS_LATCHED, QOS_STREAM, SafemavNode, finite, run_node, stamp_to_s
 
 from .core import FaultParams, HealthEkf
 
@@ -24,6 +24,10 @@ from .core import FaultParams, HealthEkf
 class FaultNodeParams(FaultParams):
     bias_filter_s: float = param(2.0, gt=0, hi=100, unit="s", doc="time constant of the gyro-bias follower")
     command_timeout_s: float = param(0.1, gt=0, hi=5, unit="s", doc="no fresh f_r → do not update health")
+    require_armed: bool = param(True, doc="estimate only while the flight controller reports armed: disarmed "
+                                          "motors do not follow f_r (and a vehicle on the ground does not follow "
+                                          "the rigid-body model), so no declaration is possible then; each arming "
+                                          "starts from healthy motors")
 
 
 class FaultNode(SafemavNode):
@@ -42,7 +46,19 @@ class FaultNode(SafemavNode):
         self.create_subscription(Imu, T.IMU, self._on_imu, QOS_STREAM)
         self.create_subscription(MotorCommands, T.MOTOR_COMMANDS, self._on_cmd, QOS_STREAM)
         self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
+        self.create_subscription(FcuState, T.FCU_STATE, self._on_fcu, QOS_LATCHED)
+        self.armed = False
         self.msg = MotorHealth()
+
+    def _on_fcu(self, m: FcuState) -> None:
+        armed = bool(m.armed and m.connected)
+        if armed and not self.armed:
+            self.core.reset()               # a new flight starts from healthy motors
+            self.t_last = None
+            self.diag.event(OK, "armed: motor health estimation running")
+        elif self.armed and not armed:
+            self.diag.event(OK, "disarmed: motor health estimation paused")
+        self.armed = armed
 
     def _on_cmd(self, m: MotorCommands) -> None:
         f = np.array(m.thrust_n, dtype=float)
@@ -87,6 +103,8 @@ class FaultNode(SafemavNode):
         f_ref, t_ref = self._command_at(t)
         if t - t_ref > self.p.command_timeout_s or not np.any(np.abs(f_ref) > 0):
             return                      # motors not commanded (on the ground / disarmed): nothing to learn
+        if self.p.require_armed and not self.armed:
+            return                      # disarmed: the motors are stopped whatever f_r says
         est = self.core.step(dt, f_ref, g - self.bias, m.linear_acceleration.z)
         if est.rejected:
             self.diag.count("rejected_imu")
