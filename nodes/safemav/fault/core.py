@@ -79,7 +79,11 @@ class FaultParams:
                            doc="roll/pitch angular rate model noise density (Table 4.1: 3.16; see module doc)")
     sigma_f: float = param(4.0, gt=0, unit="N/sqrt(Hz)", assumed=True,
                            doc="thrust model noise density on df/dt (Table 4.1: 0.94; see module doc)")
-    tau_f: float = param(0.01, gt=0, hi=1.0, unit="s", doc="thrust model time constant")
+    tau_f: float = param(0.01, gt=0, hi=1.0, unit="s", doc="thrust model time constant (spin-up; and spin-down "
+                                                            "unless tau_f_down is set)")
+    tau_f_down: float = param(0.0, lo=0, hi=1.0, unit="s", assumed=True,
+                              doc="spin-down time constant (|f_ref| below the thrust state): ESCs without active "
+                                  "braking are slower down than up; 0 = tau_f")
     sigma_h: float = param(1.0, gt=0, unit="1/sqrt(Hz)", assumed=True,
                            doc="health model noise density (Table 4.1: 0.31; see module doc)")
     tau_h: float = param(5.0, gt=0, hi=100.0, unit="s", assumed=True,
@@ -227,6 +231,7 @@ class HealthEkf:
         cst[K.C_MASS], cst[K.C_NSIG], cst[K.C_THR] = v.mass_kg, p.n_sigma, p.fail_threshold
         cst[K.C_MINF], cst[K.C_LMAX] = p.detect_min_thrust_n, p.L_max
         cst[K.C_STOP], cst[K.C_TAUS], cst[K.C_SIGS] = p.stop_thrust_n, p.tau_f_stop, p.sigma_f_stop
+        cst[K.C_TAUFD] = p.tau_f_down
         self._cst = cst
         self._cst_frozen = cst.copy()
         self._cst_frozen[K.C_SIGF] = p.isolate_sigma_f

@@ -302,8 +302,8 @@ def ekf_step(x, P, dt, f_ref, gyro, T_meas, par, Apos, Aneg, tau, sig_f, fixed, 
 
 # constants vector of full_step
 (C_FLO, C_FHI, C_ZERO, C_HOLD, C_TAUF, C_TAUR, C_SIGF, C_SIGR, C_MASS, C_NSIG, C_THR, C_MINF, C_LMAX,
- C_STOP, C_TAUS, C_SIGS) = range(16)
-NC = 16
+ C_STOP, C_TAUS, C_SIGS, C_TAUFD) = range(17)
+NC = 17
 
 
 @njit(cache=True)
@@ -341,7 +341,8 @@ def full_step(x, P, dt, f_ref, gyro, acc_z, par, Apos, Aneg, failed, last_sign, 
             tau[i] = cst[C_TAUS]
             sgf[i] = cst[C_SIGS]
         else:
-            tau[i] = cst[C_TAUF]
+            # spin-down (|f_ref| below the thrust state) has its own time constant if given
+            tau[i] = cst[C_TAUFD] if cst[C_TAUFD] > 0.0 and abs(v) < abs(x[IF + i]) else cst[C_TAUF]
             sgf[i] = cst[C_SIGF]
     x0 = x.copy()
     P0 = P.copy()

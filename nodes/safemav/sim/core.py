@@ -25,6 +25,32 @@ from safemav.common.vehicle import N_MOTORS, Vehicle, motor_positions, spin_sign
 from . import kernel as K
 from .schema import PlantParams
 
+
+class Periodic:
+    """Due times ``anchor + k / rate``: computed, not accumulated, so that a long run keeps its phase.
+
+    (Adding 1/rate to a running sum drifts by ~1e-8 s in 350 s of 1 ms steps; compared with a
+    clock that drifts the other way, a sample then slips by one step and stays slipped.)"""
+
+    def __init__(self, rate_hz: float, t0: float = 0.0):
+        self.reset(rate_hz, t0)
+
+    def reset(self, rate_hz: float, t0: float) -> None:
+        self.rate, self.anchor, self.k = float(rate_hz), float(t0), 0
+
+    @property
+    def next(self) -> float:
+        return self.anchor + self.k / self.rate
+
+    def due(self, t: float, tol: float = 1e-9) -> bool:
+        """True (and advance) if the next due time has come by t."""
+        if t + tol < self.next:
+            return False
+        self.k += 1
+        if self.next <= t + tol:           # fell behind (a long step, a rate change): restart here
+            self.anchor, self.k = t, 1
+        return True
+
 __all__ = ["Plant", "PlantState", "ImuSample", "MocapSample", "BatteryState", "pack_params"]
 
 
@@ -191,7 +217,8 @@ class Plant:
         self._bias_noise = self._rng.standard_normal((_NOISE_BLOCK, 6))
         self._bias_i = 0
         self._mocap_queue: deque = deque()
-        self._mocap_next_t = 0.0
+        self._mocap_clock = Periodic(self.params.mocap.rate_hz, 0.0)
+        self._clk = (0.0, 0.0, 0)         # (t0, dt, n): t = t0 + n dt, exact over long runs (see Periodic)
         self._mocap_seq = 0
         self._mocap_latest: MocapSample | None = None
         self._cmd = np.zeros(6)
@@ -256,11 +283,21 @@ class Plant:
         if self._noise_i >= _NOISE_BLOCK:
             self._noise = self._rng.standard_normal((_NOISE_BLOCK, 3))
             self._noise_i = 0
+        t_before = self.t
         K.step(self._S, self._P, c, self._noise[self._noise_i], dt)
+        self._exact_time(t_before, dt, 1)
         self._noise_i += 1
         if self.contact is not None:
             self.contact.after_step(self._S)
         self._after_step(dt)
+
+    def _exact_time(self, t_before: float, dt: float, n: int) -> None:
+        """The kernel adds dt to the time; keep it t0 + n dt instead (no accumulated rounding)."""
+        t0, dt0, n0 = self._clk
+        if dt != dt0 or t_before != t0 + n0 * dt0:     # new step size, or the time was set: rebase
+            t0, n0 = t_before, 0
+        self._clk = (t0, dt, n0 + n)
+        self._S[K.S_T] = t0 + (n0 + n) * dt
 
     def step_n(self, dt: float, cmd, n: int) -> None:
         """n steps with a constant command (faster; sensors/faults are handled per step)."""
@@ -279,17 +316,19 @@ class Plant:
             if self._faults:
                 k = min(k, max(1, int(math.ceil((self._faults[0][0] - self.t) / dt - 1e-9))))
             if mocap_on:
-                k = min(k, max(1, int(math.ceil((self._mocap_next_t - self.t) / dt - 1e-9))))
+                k = min(k, max(1, int(math.ceil((self._mocap_clock.next - self.t) / dt - 1e-9))))
             if self._noise_i + k > _NOISE_BLOCK:
                 self._noise = self._rng.standard_normal((_NOISE_BLOCK, 3))
                 self._noise_i = 0
                 k = min(k, _NOISE_BLOCK)
             if self._faults and self._faults[0][0] <= self.t + 1e-12:
                 self._apply_faults()
+            t_before = self.t
             if k == 1:
                 K.step(self._S, self._P, c, self._noise[self._noise_i], dt)
             else:
                 K.step_n(self._S, self._P, c, self._noise[self._noise_i:self._noise_i + k], dt, k)
+            self._exact_time(t_before, dt, k)
             self._noise_i += k
             n -= k
             self._after_step(dt * k)
@@ -325,11 +364,8 @@ class Plant:
         mc = self.params.mocap
         if mc.enabled:
             t = self.t
-            if t + 1e-9 >= self._mocap_next_t:
+            if self._mocap_clock.due(t):
                 self._capture_mocap(t)
-                self._mocap_next_t += 1.0 / mc.rate_hz
-                if self._mocap_next_t <= t:
-                    self._mocap_next_t = t + 1.0 / mc.rate_hz
 
     def _capture_mocap(self, t: float) -> None:
         mc = self.params.mocap

@@ -41,7 +41,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from safemav.common import quat  # noqa: E402
 from safemav.common.params import param, section  # noqa: E402
 
-from .core import BatteryState, MocapSample, Plant, PlantState  # noqa: E402
+from .core import BatteryState, MocapSample, Periodic, Plant, PlantState  # noqa: E402
 from .px4 import (FORCE_MAGIC, MAIN_AUTO, MAIN_OFFBOARD, MODES, SUB_LAND, FlightStack,  # noqa: E402
                   Px4Params, Setpoint)
 
@@ -164,6 +164,7 @@ class Px4Emulator:
         self._next = {"imu": t, "att": t, "pos": t, "bat": t, "ext": t, "hb": t}
         self._rates = {"imu": self.p.imu_rate_hz, "att": self.p.attitude_rate_hz, "pos": self.p.position_rate_hz,
                        "bat": self.p.battery_rate_hz, "ext": self.p.ext_state_rate_hz, "hb": self.p.heartbeat_rate_hz}
+        self._imu_clock = Periodic(self._rates["imu"], t)
         self._last_hb_wall = 0.0
         self._mocap_seq = 0
         self._params = {"MAV_TYPE": (13.0, mavlink.MAV_PARAM_TYPE_INT32),
@@ -298,11 +299,8 @@ class Px4Emulator:
             P.step(dt, self._cmd)
             self._step_i += 1
             t = P.t
-            if t + 1e-9 >= self._next["imu"]:
-                self._send_imu(t)
-                self._next["imu"] += 1.0 / self._rates["imu"]
-                if self._next["imu"] < t:
-                    self._next["imu"] = t + 1.0 / self._rates["imu"]
+            if self._imu_clock.due(t):          # the phase of the IMU samples in a tick must not drift:
+                self._send_imu(t)                   # the controllers tick on the sample at the tick's end
             m = P.mocap()
             if m is not None and m.seq != self._mocap_seq:
                 self._mocap_seq = m.seq
@@ -595,6 +593,8 @@ class Px4Emulator:
             else:
                 self._rates[key] = float(np.clip(1e6 / prm[1], 0.1, 1000.0))
             self._next[key] = t
+            if key == "imu":
+                self._imu_clock.reset(self._rates["imu"], t)
             self._ack(cmd, ACC, src_sys, src_comp)
         elif cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             want = int(prm[0]) if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE else mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
