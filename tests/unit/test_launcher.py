@@ -81,3 +81,23 @@ def test_unknown_scenario_lists_the_known_ones():
 def test_bench_unknown_name_is_refused():
     r = subprocess.run(SAFEMAV + ["bench", "warp-drive", "--json"], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 2 and "nmpc" in r.stderr
+
+
+def test_a_run_does_not_take_a_ros_domain_someone_is_on():
+    """A run once shared its random domain with a test and took the test's odometry."""
+    import subprocess
+    import sys
+    from conftest import next_domain_id
+    from safemav_tools.scenario import free_domain
+    busy = next_domain_id()
+    other = 1 + (busy % 100)
+    code = ("import rclpy, sys, time; rclpy.init(domain_id=%d); n = rclpy.create_node('someone_else'); "
+            "print('up', flush=True); rclpy.spin_once(n, timeout_sec=60)" % busy)
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "up"
+        assert free_domain(candidates=[busy, other]) == other
+        assert free_domain(candidates=[busy, other]) == other
+    finally:
+        proc.kill()
+        proc.wait()

@@ -17,7 +17,6 @@ Failsafes: solver failure/overrun → the core's shifted previous solution; odom
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +26,7 @@ from safemav_interfaces.msg import ArmCommand, MissionState, SolverStats
 from safemav_interfaces.srv import SetMissionMode
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
+from safemav.common.grid import StampGrid
 from safemav.common import quat, topics as T
 from safemav.common.params import param, section
 from safemav.common.rosconv import odometry_to_state, reference_arrays
@@ -100,8 +100,7 @@ class ArmNmpcNode(SafemavNode):
         self.mission_state = ""
         self.t_state = 0.0
         self.tick = self.misses = self.fallbacks = self.projected = 0
-        self.t_next = None
-        self.t_last_tick = -1e18
+        self.grid = StampGrid(1.0 / self.p.rate_hz)
         self._land_future = None
         self._land_sent = False
         self._last_seq_state = SQ.IDLE
@@ -158,12 +157,7 @@ class ArmNmpcNode(SafemavNode):
         self.x = x
         self.t_x = self.now_s()
         t = stamp_to_s(m.header.stamp)
-        period = 1.0 / self.p.rate_hz
-        if self.t_next is None or t < self.t_last_tick - 1e-6:
-            self.t_next = math.ceil((t - 1e-4) / period) * period
-        if t >= self.t_next - 1e-4:
-            self.t_next = (math.floor((t + 1e-4) / period) + 1) * period
-            self.t_last_tick = t
+        if self.grid.due(t):
             self._tick(m.header.stamp, t)
 
     def _watchdog(self) -> None:

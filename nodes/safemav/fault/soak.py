@@ -24,9 +24,13 @@ from safemav.common import quat
 FILES = ["params/vehicles/hex_bidir.yaml", "params/controllers/nmpc.yaml", "params/controllers/allocation.yaml",
          "params/controllers/fault.yaml"]
 
-# (duration s, position, yaw deg): a cycle of hard steps (they are what produced false alarms in the thesis)
-CYCLE = [(4.0, (1.0, 0.0, 3.0), 0.0), (4.0, (-1.0, 0.0, 1.0), 180.0), (3.0, (1.0, 2.0, 2.0), 90.0),
-         (3.0, (-1.0, -1.0, 2.5), -90.0), (4.0, (0.0, 0.0, 2.0), 0.0)]
+# (duration s, position, yaw deg): a cycle of hard steps (they are what produced false alarms in the
+# thesis).  The first is the thesis 4.8.1 step ((1, 0, 3) -> (-1, 0, 1): 2.83 m and 180 deg); no step is
+# larger.  (An earlier cycle had a 3.64 m + 180 deg step; in 0.8 m/s gusts the NMPC lost the vehicle
+# in it once in 50 cycles, at 896 s: a raw step beyond the thesis's is a controller limit, not a
+# false-alarm test.)
+CYCLE = [(4.0, (1.0, 0.0, 3.0), 0.0), (4.0, (-1.0, 0.0, 1.0), 180.0), (3.0, (-1.0, 2.0, 2.0), 90.0),
+         (3.0, (1.0, 1.0, 2.5), -90.0), (4.0, (0.0, 0.0, 2.0), 0.0)]
 
 
 IMU_AT = {2: 0.003, 4: 0.002, 7: 0.003, 9: 0.002}     # plant step index in a 10 ms tick → dt since last

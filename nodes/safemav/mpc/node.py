@@ -30,6 +30,7 @@ from safemav_interfaces.msg import AttitudeThrust, FcuState, SolverStats
 from sensor_msgs.msg import BatteryState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
+from safemav.common.grid import StampGrid
 from safemav.common import quat
 from safemav.common import topics as T
 from safemav.common.params import param
@@ -87,9 +88,8 @@ class MpcNode(SafemavNode):
         self.solves = 0
         self.misses = 0
         self.fallbacks = 0
-        self.t_next_out = None
+        self.out_grid = StampGrid(1.0 / self.p.output_rate_hz)
         self.t_next_solve = None
-        self.t_last = -1e18
         self.pub = self.create_publisher(AttitudeThrust, T.ATTITUDE_SETPOINT, QOS_STREAM)
         self.stats_pub = self.create_publisher(SolverStats, T.MPC_STATS, QOS_STREAM)
         self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
@@ -141,18 +141,12 @@ class MpcNode(SafemavNode):
             return
         self.x = x
         self.t_x = now
-        Po = 1.0 / self.p.output_rate_hz
-        if self.t_next_out is None or t < self.t_last - 1e-6:
-            # first sample, or the clock went back (replay, reset): ticks sit on multiples of the period,
-            # where the simulator's control ticks end
-            if self.t_next_out is not None:
-                self.core.reset()
-                self.diag.count("clock_jumps")
-            self.t_next_out = math.ceil((t - 1e-4) / Po) * Po
+        due = self.out_grid.due(t)                 # outputs on multiples of the period (safemav.common.grid)
+        if self.out_grid.jumped:                   # the clock went back (replay, reset): start again
+            self.core.reset()
+            self.diag.count("clock_jumps")
             self.t_next_solve = None
-        if t >= self.t_next_out - 1e-4:            # 0.1 ms: stamps are quantised to µs by MAVLink
-            self.t_next_out = (math.floor((t + 1e-4) / Po) + 1) * Po
-            self.t_last = t
+        if due:
             self._tick(m.header.stamp, t)
 
     def _watchdog(self) -> None:

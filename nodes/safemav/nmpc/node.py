@@ -16,7 +16,6 @@ so the MAVLink node stops streaming and PX4's own failsafe takes over.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +24,7 @@ from nav_msgs.msg import Odometry, Path
 from safemav_interfaces.msg import MotorHealth, SolverStats
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
+from safemav.common.grid import StampGrid
 from safemav.common import topics as T
 from safemav.common.params import param, section
 from safemav.common.rosconv import odometry_to_state, reference_arrays
@@ -67,8 +67,7 @@ class NmpcNode(SafemavNode):
         p = self.p
         self.recovery = RecoveryPolicy(p.recovery, p.vehicle, p.weights, (p.u_min, p.u_max), (1.0, 1.0, 1.0, 1.0),
                                        p.vehicle.propulsion.t_hyst_s)
-        self.t_next = None
-        self.t_last_tick = -1e18
+        self.grid = StampGrid(1.0 / self.p.rate_hz)
         self.timer = self.create_timer(0.05, self._watchdog)
         self._path_every = max(1, int(round(self.p.rate_hz / self.p.path_rate_hz)))
         self.diag.set("backend", getattr(self.core, "backend", "?"))
@@ -81,14 +80,7 @@ class NmpcNode(SafemavNode):
         self.x = x
         self.t_x = self.now_s()
         t = stamp_to_s(m.header.stamp)
-        period = 1.0 / self.p.rate_hz
-        if self.t_next is None or t < self.t_last_tick - 1e-6:
-            # first sample, or the clock went back (replay, reset): ticks sit on multiples of the period,
-            # where the simulator's control ticks end (and the IMU samples them)
-            self.t_next = math.ceil((t - 1e-4) / period) * period
-        if t >= self.t_next - 1e-4:               # 0.1 ms: stamps are quantised to µs by MAVLink
-            self.t_next = (math.floor((t + 1e-4) / period) + 1) * period
-            self.t_last_tick = t
+        if self.grid.due(t):                      # ticks on multiples of the period (safemav.common.grid)
             self._tick(m.header.stamp, t)
 
     def _on_ref(self, m: MultiDOFJointTrajectory) -> None:
