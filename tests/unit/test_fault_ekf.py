@@ -156,3 +156,20 @@ def test_post_failure_flight_with_reversed_opposite_motor():
     after = log.t > log.detections[0][0] + 0.3
     assert np.any(log.f_ref[after, 0] < -0.5)          # motor 1 (opposite of 4) really reversed
     assert np.max(np.abs(log.w_true[after])) < 10.0     # still flying under control
+
+
+def test_deliverable_thrust_is_capped_by_the_battery():
+    """A sagging battery caps the thrust a full command gives (eq 2.9 at V): the filter is fed that,
+    not the allocation's f_max, or the missing thrust reads as a weak motor."""
+    from pathlib import Path
+
+    from safemav.fault.core import deliverable
+    from safemav.sim.schema import SimConfig as PlantConfig
+    root = Path(__file__).resolve().parents[2]
+    prop = P.load(PlantConfig, [root / "params/vehicles/hex_bidir.yaml"], "sim").vehicle.propulsion
+    f = np.array([7.5, 3.0, -4.9, -2.0, 0.05, 0.0])
+    assert np.array_equal(deliverable(f, prop, float("nan")), f)            # no battery reading: as asked
+    full, low = deliverable(f, prop, 16.8), deliverable(f, prop, 12.5)
+    assert full[0] == 7.5 and np.array_equal(full[1:], f[1:])
+    assert low[0] < 6.5 and low[2] > -4.9 and np.array_equal(low[[1, 3, 4, 5]], f[[1, 3, 4, 5]])
+    assert low[0] == pytest.approx(float(prop.thrust_from_command(1.0, 12.5)))

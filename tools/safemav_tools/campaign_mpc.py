@@ -89,8 +89,11 @@ def plot(rows: list[dict], out: Path) -> Path | None:
         v = [r["speed_mps"] for r in rr]
         axs[0].plot(v, [100 * r["max_axis_err_m"] for r in rr], "o-", label=ctl)
         axs[1].plot(v, [100 * max(r["rmse_x_m"], r["rmse_y_m"], r["rmse_z_m"]) for r in rr], "o-", label=ctl)
+    speeds = sorted({r["speed_mps"] for r in rows})
     for ax, lab in zip(axs, ["max per-axis |error| [cm]", "largest per-axis RMSE [cm]"]):
         ax.set_xscale("log")
+        ax.set_xticks(speeds, [f"{v:g}" for v in speeds])     # the speeds flown, no minor-tick clutter
+        ax.minorticks_off()
         ax.set_xlabel("path speed [m/s]")
         ax.set_ylabel(lab)
         ax.grid(True, which="both", lw=0.3)

@@ -71,6 +71,19 @@ from . import ekf as K
 THESIS_TABLE_4_1 = {"sigma_w": 3.16, "sigma_w_yaw": 3.16, "sigma_f": 0.94, "sigma_h": 0.31, "tau_h": 0.3}
 
 
+def deliverable(f_ref, prop, voltage_v: float) -> np.ndarray:
+    """The thrusts the motors can deliver for f_ref at this battery voltage: |f| capped at what a full
+    command gives (eq 2.9 at V).  A sagging battery caps them below the allocation's f_max (the MAVLink
+    node clips the command at 1): without the cap the filter would read the missing thrust as a weak
+    motor (the fault soak's false alarm after 16 min of aggressive flight: 7.5 N asked, 5.1 N possible)."""
+    f = np.asarray(f_ref, dtype=float)
+    if not (voltage_v > 0 and math.isfinite(voltage_v)):
+        return f
+    hi_pos = float(prop.thrust_from_command(1.0, voltage_v))
+    hi_neg = -float(prop.thrust_from_command(-1.0, voltage_v))
+    return np.where(f >= 0, np.minimum(f, hi_pos), np.maximum(f, -hi_neg))
+
+
 @dataclass(frozen=True)
 class FaultParams:
     vehicle: Vehicle = section(Vehicle)
@@ -143,6 +156,16 @@ class FaultParams:
                                    doc="roll/pitch rate noise of the replay models (yaw scaled as sigma_w_yaw)")
     isolate_sigma_f: float = param(1.0, gt=0, assumed=True, unit="N/sqrt(Hz)",
                                    doc="thrust noise of the replay models")
+    isolate_min_gain_ekf: float = param(0.0, lo=0, assumed=True,
+                                        doc="the same veto for a declaration by the EKF's own test (0 = none: "
+                                            "the EKF's declaration stands unless another motor is clearly better)")
+    isolate_tau_f: float = param(0.0, lo=0, hi=1.0, assumed=True, unit="s",
+                                 doc="spin-up time constant of the replay models (0 = tau_f).  The filter's "
+                                     "tau_f is a detection tuning; the models compared in the isolation should "
+                                     "spin up like the motors do, or a hard healthy spin-up (f_ref to its "
+                                     "limit) looks like a weak motor to the no-failure model too")
+    isolate_tau_f_down: float = param(0.0, lo=0, hi=1.0, assumed=True, unit="s",
+                                      doc="spin-down time constant of the replay models (0 = tau_f_down)")
     isolate_min_post_s: float = param(0.02, gt=0, hi=0.2, assumed=True, unit="s",
                                       doc="a change point needs at least this much data after it")
     isolate_refine: int = param(3, lo=0, hi=6, assumed=True,
@@ -235,6 +258,10 @@ class HealthEkf:
         self._cst = cst
         self._cst_frozen = cst.copy()
         self._cst_frozen[K.C_SIGF] = p.isolate_sigma_f
+        if p.isolate_tau_f > 0:
+            self._cst_frozen[K.C_TAUF] = p.isolate_tau_f
+        if p.isolate_tau_f_down > 0:
+            self._cst_frozen[K.C_TAUFD] = p.isolate_tau_f_down
         self._f_lo = prop.f_min_neg if prop.bidirectional else prop.f_min_pos
         self._f_hi = prop.f_max_pos
         self.n_rejected = 0
@@ -479,7 +506,7 @@ class HealthEkf:
         j = min(motors, key=lambda m: scores[m])
         gain = scores[-1] - scores[j]
         ranked = sorted(scores[m] for m in motors)
-        if not suggested_by_ekf and gain < p.isolate_min_gain:
+        if gain < (p.isolate_min_gain if not suggested_by_ekf else p.isolate_min_gain_ekf):
             j = -1                        # a stopped motor explains the data no better than none
         elif suggested_by_ekf and j != suggested and scores[suggested] - scores[j] < p.isolate_min_margin:
             j = suggested                 # the EKF's own choice stands unless clearly beaten

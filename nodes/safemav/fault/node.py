@@ -1,7 +1,8 @@
 """Fault node: the motor-health EKF at IMU rate (thesis 4.7).
 
 Inputs: /imu (gyro and body-z specific force), /motor_commands (the allocation's reference thrusts
-f_r), /odometry (to remove the estimator's gyro bias), /fcu/state (it runs while armed only).  Output: /motor_health with L(h) ± 3σ and the
+f_r, capped at what the motors can deliver at the /battery voltage), /odometry (to remove the
+estimator's gyro bias), /fcu/state (it runs while armed only).  Output: /motor_health with L(h) ± 3σ and the
 latched failed flags; a detection is a /diagnostics event.
 """
 from __future__ import annotations
@@ -11,13 +12,13 @@ from dataclasses import dataclass
 import numpy as np
 from nav_msgs.msg import Odometry
 from safemav_interfaces.msg import FcuState, MotorCommands, MotorHealth
-from sensor_msgs.msg import Imu
+from sensor_msgs.msg import BatteryState, Imu
 
 from safemav.common import topics as T
 from safemav.common.params import param
 from safemav.common.rosnode import ERROR, OK, QOS_LATCHED, QOS_STREAM, SafemavNode, finite, run_node, stamp_to_s
 
-from .core import FaultParams, HealthEkf
+from .core import FaultParams, HealthEkf, deliverable
 
 
 @dataclass(frozen=True)
@@ -47,8 +48,14 @@ class FaultNode(SafemavNode):
         self.create_subscription(MotorCommands, T.MOTOR_COMMANDS, self._on_cmd, QOS_STREAM)
         self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
         self.create_subscription(FcuState, T.FCU_STATE, self._on_fcu, QOS_LATCHED)
+        self.create_subscription(BatteryState, T.BATTERY, self._on_battery, 10)
         self.armed = False
+        self.voltage = float("nan")     # no reading yet: f_r is taken as deliverable
         self.msg = MotorHealth()
+
+    def _on_battery(self, m: BatteryState) -> None:
+        if np.isfinite(m.voltage) and m.voltage > 0:
+            self.voltage = float(m.voltage)
 
     def _on_fcu(self, m: FcuState) -> None:
         armed = bool(m.armed and m.connected)
@@ -105,6 +112,7 @@ class FaultNode(SafemavNode):
             return                      # motors not commanded (on the ground / disarmed): nothing to learn
         if self.p.require_armed and not self.armed:
             return                      # disarmed: the motors are stopped whatever f_r says
+        f_ref = deliverable(f_ref, self.p.vehicle.propulsion, self.voltage)   # a sagging battery caps them
         est = self.core.step(dt, f_ref, g - self.bias, m.linear_acceleration.z)
         if est.rejected:
             self.diag.count("rejected_imu")

@@ -40,7 +40,7 @@ def run(minutes: float, seed: int = 1, gust: float = 0.8, progress=None, sets=()
     from pathlib import Path
     from safemav.allocation.core import Allocator
     from safemav.allocation.node import AllocationNodeParams, with_idle
-    from safemav.fault.core import HealthEkf
+    from safemav.fault.core import HealthEkf, deliverable
     from safemav.fault.node import FaultNodeParams
     from safemav.nmpc.core import Nmpc, NmpcReference
     from safemav.nmpc.node import NmpcNodeParams
@@ -76,12 +76,13 @@ def run(minutes: float, seed: int = 1, gust: float = 0.8, progress=None, sets=()
         sol = nm.solve(x, NmpcReference.hover(r_ref, math.radians(yaw_ref), npar))
         res = al.allocate(sol.u0, t)
         f = res.f
-        cmd = cfg.vehicle.propulsion.command_from_thrust(f, plant.battery().voltage_v)   # what the MAVLink node sends
+        volt = plant.battery().voltage_v          # the fault node's /battery
+        cmd = cfg.vehicle.propulsion.command_from_thrust(f, volt)   # what the MAVLink node sends
         for j in range(10):
             plant.step(0.001, cmd)
             if j in IMU_AT:                                # 400 Hz on the 1 kHz plant: 3, 2, 3, 2 ms
                 imu = plant.imu()
-                est = ekf.step(IMU_AT[j], f, imu.gyro_B, imu.acc_B[2])
+                est = ekf.step(IMU_AT[j], deliverable(f, cfg.vehicle.propulsion, volt), imu.gyro_B, imu.acc_B[2])
                 for m in est.newly_failed:
                     alarms.append({"t_s": round(t, 3), "motor": int(m) + 1})
         st = plant.state

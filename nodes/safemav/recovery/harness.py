@@ -21,6 +21,7 @@ import numpy as np
 
 from safemav.common import params as P
 from safemav.common import quat
+from safemav.fault.core import deliverable
 
 from .policy import RecoveryParams, RecoveryPolicy, apply_allocation, apply_nmpc
 
@@ -237,7 +238,7 @@ def run(setup: Setup, case: Case, recovery: RecoveryParams | None = None, trace:
                     else:
                         s2 = plant.state
                         gyro, acc_z = s2.w_B, s2.specific_force_B[2]
-                    est = ekf.step(ekf_dt, f, gyro, acc_z)
+                    est = ekf.step(ekf_dt, deliverable(f, sim.vehicle.propulsion, V), gyro, acc_z)
                     newly = est.newly_failed
                 if newly:
                     det_motor = int(newly[0])
