@@ -33,14 +33,24 @@ from . import PARAMS, ROOT
 from .launch import LaunchError, Launcher, load_graph, resolve, resolve_file
 
 
+def free_ports(n: int, kind: str = "udp") -> list[int]:
+    """n distinct ports on 127.0.0.1 that are free now (the OS picks them; all held until all are chosen)."""
+    import socket
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM if kind == "udp" else socket.SOCK_STREAM)
+            socks.append(s)
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
 def free_port(kind: str = "udp") -> int:
     """A port on 127.0.0.1 that is free now (the OS picks it)."""
-    import socket
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM if kind == "udp" else socket.SOCK_STREAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+    return free_ports(1, kind)[0]
 
 
 def free_domain(tries: int = 8, listen_s: float = 3.5, candidates=None) -> int:
@@ -122,8 +132,11 @@ def run_scenario(args) -> int:
         if real and "mavlink" in node_names:
             auto += [f"mavlink.url={args.mavlink}"]
         if not real and "sim" in node_names and "mavlink" in node_names:
-            port = free_port("udp")                 # runs side by side must not share a link
-            auto += [f"sim.mavlink_port={port}", f"mavlink.url=udpin:127.0.0.1:{port}"]
+            # runs side by side must not share a link; the emulator's own port is chosen too: bound to
+            # "any" (0) the OS once gave it the port just picked for the MAVLink node, which then could
+            # not bind it for the whole run (never connected, never took off)
+            port, emu_port = free_ports(2, "udp")
+            auto += [f"sim.mavlink_port={port}", f"mavlink.url=udpin:127.0.0.1:{port}", f"sim.bind_port={emu_port}"]
         if "bridge" in node_names:
             auto += [f"bridge.zenoh.listen=tls/127.0.0.1:{free_port('tcp')}"]
         only = None
