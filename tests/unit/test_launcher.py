@@ -101,3 +101,16 @@ def test_a_run_does_not_take_a_ros_domain_someone_is_on():
     finally:
         proc.kill()
         proc.wait()
+
+
+def test_the_link_and_the_emulator_get_distinct_ports_that_are_free():
+    """The emulator bound to 'any' port was once given the one just picked for the MAVLink node."""
+    import socket
+
+    from safemav_tools.scenario import free_ports
+    ports = free_ports(2)
+    assert len(set(ports)) == 2
+    for p in ports:                              # both can be bound right after
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", p))
+        s.close()
