@@ -139,8 +139,12 @@ def test_the_monitor_runs_only_while_armed(ros):
     assert out == []                                   # disarmed: nothing estimated
     fcu.publish(FcuState(connected=True, armed=True, mode="OFFBOARD", imu_rate_hz=400.0))
     assert ros.spin_until(lambda: fault.armed, 5)
-    feed(msgs[600:1200])
+    feed(msgs[600:900])
     assert ros.spin_until(lambda: len(out) > 100, 5)
+    fcu.publish(FcuState(connected=False, armed=False, mode="", imu_rate_hz=0.0))   # a link glitch ...
+    ros.spin_for(0.2)
+    assert fault.armed                                 # ... is not a disarm (nor, after it, a new arming)
+    feed(msgs[900:1200])
     fcu.publish(FcuState(connected=True, armed=False, mode="OFFBOARD", imu_rate_hz=400.0))
     assert ros.spin_until(lambda: not fault.armed, 5)
     n = len(out)

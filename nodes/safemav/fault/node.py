@@ -58,7 +58,9 @@ class FaultNode(SafemavNode):
             self.voltage = float(m.voltage)
 
     def _on_fcu(self, m: FcuState) -> None:
-        armed = bool(m.armed and m.connected)
+        if not m.connected:
+            return                          # link down: keep what we knew (a glitch must not reset a failure)
+        armed = bool(m.armed)
         if armed and not self.armed:
             self.core.reset()               # a new flight starts from healthy motors
             self.t_last = None
