@@ -71,17 +71,22 @@ from . import ekf as K
 THESIS_TABLE_4_1 = {"sigma_w": 3.16, "sigma_w_yaw": 3.16, "sigma_f": 0.94, "sigma_h": 0.31, "tau_h": 0.3}
 
 
-def deliverable(f_ref, prop, voltage_v: float) -> np.ndarray:
+def thrust_caps(prop, voltage_v: float) -> tuple[float, float]:
+    """(most positive, most negative) thrust a full command gives at this battery voltage (eq 2.9 at V);
+    (inf, -inf) without a valid reading."""
+    if not (voltage_v > 0 and math.isfinite(voltage_v)):
+        return math.inf, -math.inf
+    return float(prop.thrust_from_command(1.0, voltage_v)), float(prop.thrust_from_command(-1.0, voltage_v))
+
+
+def deliverable(f_ref, prop, voltage_v: float, caps: tuple[float, float] | None = None) -> np.ndarray:
     """The thrusts the motors can deliver for f_ref at this battery voltage: |f| capped at what a full
     command gives (eq 2.9 at V).  A sagging battery caps them below the allocation's f_max (the MAVLink
     node clips the command at 1): without the cap the filter would read the missing thrust as a weak
-    motor (the fault soak's false alarm after 16 min of aggressive flight: 7.5 N asked, 5.1 N possible)."""
-    f = np.asarray(f_ref, dtype=float)
-    if not (voltage_v > 0 and math.isfinite(voltage_v)):
-        return f
-    hi_pos = float(prop.thrust_from_command(1.0, voltage_v))
-    hi_neg = -float(prop.thrust_from_command(-1.0, voltage_v))
-    return np.where(f >= 0, np.minimum(f, hi_pos), np.maximum(f, -hi_neg))
+    motor (the fault soak's false alarm after 16 min of aggressive flight: 7.5 N asked, 5.1 N possible).
+    ``caps``: precomputed ``thrust_caps(prop, voltage_v)`` (a 400 Hz caller computes them per battery reading)."""
+    hi, lo = caps if caps is not None else thrust_caps(prop, voltage_v)
+    return np.clip(np.asarray(f_ref, dtype=float), lo, hi)
 
 
 @dataclass(frozen=True)

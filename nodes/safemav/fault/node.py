@@ -18,7 +18,7 @@ from safemav.common import topics as T
 from safemav.common.params import param
 from safemav.common.rosnode import ERROR, OK, QOS_LATCHED, QOS_STREAM, SafemavNode, finite, run_node, stamp_to_s
 
-from .core import FaultParams, HealthEkf, deliverable
+from .core import FaultParams, HealthEkf, deliverable, thrust_caps
 
 
 @dataclass(frozen=True)
@@ -51,11 +51,13 @@ class FaultNode(SafemavNode):
         self.create_subscription(BatteryState, T.BATTERY, self._on_battery, 10)
         self.armed = False
         self.voltage = float("nan")     # no reading yet: f_r is taken as deliverable
+        self.caps = thrust_caps(self.p.vehicle.propulsion, self.voltage)
         self.msg = MotorHealth()
 
     def _on_battery(self, m: BatteryState) -> None:
         if np.isfinite(m.voltage) and m.voltage > 0:
             self.voltage = float(m.voltage)
+            self.caps = thrust_caps(self.p.vehicle.propulsion, self.voltage)   # once per reading, not at 400 Hz
 
     def _on_fcu(self, m: FcuState) -> None:
         if not m.connected:
@@ -114,7 +116,7 @@ class FaultNode(SafemavNode):
             return                      # motors not commanded (on the ground / disarmed): nothing to learn
         if self.p.require_armed and not self.armed:
             return                      # disarmed: the motors are stopped whatever f_r says
-        f_ref = deliverable(f_ref, self.p.vehicle.propulsion, self.voltage)   # a sagging battery caps them
+        f_ref = deliverable(f_ref, self.p.vehicle.propulsion, self.voltage, self.caps)   # a sagging battery caps them
         est = self.core.step(dt, f_ref, g - self.bias, m.linear_acceleration.z)
         if est.rejected:
             self.diag.count("rejected_imu")
