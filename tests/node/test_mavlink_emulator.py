@@ -5,10 +5,13 @@ rules, mixer and plant), so agreement here checks our conventions against someon
 """
 import math
 import socket
+import threading
 import time
+from collections import deque
 
 import numpy as np
 import pytest
+from geometry_msgs.msg import QuaternionStamped
 from safemav_interfaces.msg import AttitudeThrust, FcuState, MotorCommands
 from safemav_interfaces.srv import Arm
 from sensor_msgs.msg import Imu
@@ -17,7 +20,7 @@ from safemav.common import quat as Q
 from safemav.common import topics
 from safemav.common.rosnode import QOS_LATCHED, QOS_STREAM
 from safemav.mavlink import core as C
-from safemav.mavlink.node import MavlinkNode
+from safemav.mavlink.node import FCU_ATTITUDE, MavlinkNode
 from safemav.sim.core import Plant
 from safemav.sim.emulator import EmulatorParams, Px4Emulator
 
@@ -39,12 +42,14 @@ class EmuRig:
         self.node = ros.add(MavlinkNode(overrides=ov, context=ros.context))
         self.plant = Plant()
         self.ticks = 0
+        self.history = deque(maxlen=2000)     # TickInfo of the last 20 s (truth at each tick's end)
         self.emu = Px4Emulator(self.plant, emu_params, udp=("127.0.0.1", port), bind=("127.0.0.1", 0),
                                on_tick=self._tick)
         self.emu.start()
         self.probe = ros.node("probe")
-        self.imu, self.state = [], []
+        self.imu, self.state, self.att = [], [], []
         self.probe.create_subscription(Imu, topics.IMU, self.imu.append, QOS_STREAM)
+        self.probe.create_subscription(QuaternionStamped, FCU_ATTITUDE, self.att.append, QOS_STREAM)
         self.probe.create_subscription(FcuState, topics.FCU_STATE, self.state.append, QOS_LATCHED)
         self.pub_att = self.probe.create_publisher(AttitudeThrust, topics.ATTITUDE_SETPOINT, QOS_STREAM)
         self.pub_mot = self.probe.create_publisher(MotorCommands, topics.MOTOR_COMMANDS, QOS_STREAM)
@@ -54,6 +59,7 @@ class EmuRig:
 
     def _tick(self, info):
         self.ticks += 1
+        self.history.append(info)
 
     def close(self):
         self.emu.stop()
@@ -120,6 +126,65 @@ def test_emulator_imu_and_attitude_agree_with_the_plant_truth(emu_rig, ros):
     assert rig.node.voltage.get(time.monotonic())[0] == pytest.approx(v_plant, abs=0.05)
 
 
+def _stamp_s(header) -> float:
+    return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def _q(m) -> np.ndarray:
+    return np.array([m.x, m.y, m.z, m.w])
+
+
+# Body rates set in the plant (FLU, rad/s), one axis at a time, each with its own magnitude, so that a
+# missing or extra FRD flip (y, z) or an ENU/NED world swap applied to the body (x <-> y) shows.  On the
+# wire (FRD): +0.8 about x stays +0.8 (right wing down in both); -0.5 about FLU y is nose up = +0.5 FRD;
+# +0.6 about FLU z is counter-clockwise seen from above = -0.6 FRD (z down).
+_RATE_CASES = [(0.8, 0.0, 0.0), (0.0, -0.5, 0.0), (0.0, 0.0, 0.6)]
+
+
+def test_emulator_body_rates_arrive_in_flu_with_the_right_signs(emu_rig, ros):
+    rig = emu_rig(EmulatorParams(realtime=True))
+    mg = rig.plant.mass_kg * 9.81
+    q0 = Q.from_yaw(0.7)
+    for w in _RATE_CASES:
+        w = np.array(w)
+        applied = threading.Event()
+
+        def spin_in_the_air(w=w, applied=applied):
+            # 20 m up, weight balanced by an external force, motors off (disarmed): torque-free, so a
+            # rotation about a principal axis of the (diagonal) inertia keeps its rate exactly
+            rig.plant.set_state(r_WB=(0.0, 0.0, 20.0), q_WB=q0, v_WB=(0.0, 0.0, 0.0), w_B=w, on_ground=False)
+            rig.plant.set_external_wrench(F_W=(0.0, 0.0, mg))
+            applied.set()
+        rig.emu.call(spin_in_the_air)
+        assert ros.spin_until(applied.is_set, 5)
+        n = len(rig.imu)
+        assert ros.spin_until(lambda: len(rig.imu) >= n + 20, 5)        # samples already in flight: drop
+        i0, a0 = len(rig.imu), len(rig.att)
+        assert ros.spin_until(lambda: len(rig.imu) >= i0 + 200 and len(rig.att) >= a0 + 40, 10)
+        # the plant really turns at w (so the numbers below compare with the truth)
+        truth = rig.history[-1].truth
+        assert not truth.on_ground and np.allclose(truth.w_B, w, atol=1e-9)
+        # /imu angular velocity: FLU, the plant's rate plus the simulated gyro's bias (known: the plant's
+        # truth); white noise 0.02 rad/s per sample, 0.0014 in the mean of 200
+        gyro = np.array([[m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z]
+                         for m in rig.imu[i0:i0 + 200]])
+        g_mean = gyro.mean(axis=0)
+        b_gyro = rig.plant.imu_biases[0]
+        print(f"w_B {w}: /imu mean {g_mean}, minus the gyro bias {g_mean - b_gyro}")
+        assert np.allclose(g_mean - b_gyro, w, atol=0.01), (w, g_mean, b_gyro)
+        # /fcu/attitude: the body-frame rotation since the first message grows at w (least squares over
+        # the receive stamps, so one late message does not decide it)
+        att = rig.att[a0:]
+        t = np.array([_stamp_s(m.header) for m in att])
+        theta = np.array([Q.boxminus(_q(m.quaternion), _q(att[0].quaternion)) for m in att])
+        w_att = np.array([np.polyfit(t - t[0], theta[:, k], 1)[0] for k in range(3)])
+        print(f"w_B {w}: /fcu/attitude rate {w_att} over {len(att)} messages, {t[-1] - t[0]:.2f} s")
+        assert np.allclose(w_att, w, atol=0.03 + 0.05 * np.linalg.norm(w)), (w, w_att)
+        if w[2] != 0.0:   # counter-clockwise seen from above: the heading grows
+            assert math.remainder(Q.yaw(_q(att[-1].quaternion)) - Q.yaw(_q(att[0].quaternion)), 2 * math.pi) \
+                == pytest.approx(w[2] * (t[-1] - t[0]), rel=0.1)
+
+
 def test_attitude_mode_arms_offboard_lifts_off_and_failsafe_lands(emu_rig, ros):
     rig = emu_rig(EmulatorParams(realtime=True))
     mg = rig.plant.vehicle.mass_kg * 9.81
@@ -142,18 +207,52 @@ def test_attitude_mode_arms_offboard_lifts_off_and_failsafe_lands(emu_rig, ros):
 
 def test_motor_mode_commands_reach_the_mixer_including_a_reversed_motor(emu_rig, ros):
     rig = emu_rig(EmulatorParams(realtime=True), {"output_mode": "motors"})
-    f = [1.0, 0.8, -0.6, 1.0, 0.9, 0.7]                # light: stays on the ground
-    rig.stream(lambda: rig.motors(f))
+    f_fwd = [1.0, 0.8, 0.6, 1.0, 0.9, 0.7]            # light (5 N of 18 N weight): stays on the ground
+    f = [1.0, 0.8, -0.6, 1.0, 0.9, 0.7]               # motor 3 reversed
+    cmd = {"f": f_fwd}
+    rig.stream(lambda: rig.motors(cmd["f"]))
     ros.spin_for(0.3)
     res = rig.call_arm(True)
     assert res.success, res.message
-    assert ros.spin_until(lambda: rig.emu.fcu.setpoint is not None and rig.emu.fcu.setpoint.kind == "actuator", 5)
+    # all six spin up forward first (motor 3 too), so that the reversal below is a real one
+    assert ros.spin_until(lambda: rig.history and np.all(rig.history[-1].truth.omega > 0)
+                          and np.allclose(rig.history[-1].truth.f, f_fwd, rtol=0.05), 10), \
+        (rig.history[-1].truth.omega, rig.history[-1].truth.f)
+    cmd["f"] = f
+    assert ros.spin_until(lambda: rig.emu.fcu.setpoint is not None and rig.emu.fcu.setpoint.kind == "actuator"
+                          and rig.emu.fcu.setpoint.motors[2] < 0, 5)
     v = rig.node.voltage.get(time.monotonic())[0]
     expect = C.motor_controls(f, v, rig.node.p.vehicle.propulsion, rig.node.p.motor_to_output).controls[:6]
     assert np.allclose(rig.emu.fcu.setpoint.motors, expect, atol=2e-3)
     assert rig.emu.fcu.setpoint.motors[2] < 0
     # what the emulated ESCs do with them: the plant's motor commands are ours (pass-through)
     assert ros.spin_until(lambda: np.allclose(rig.emu.fcu.last_cmd, expect, atol=2e-3), 5)
+    # ... and what the motors do: give the reversal (braking, tau_reverse 0.12 s, ESC restart 0.05 s,
+    # spin-up) 1 s of sim time from the first tick that drove motor 3 backwards
+    assert ros.spin_until(lambda: rig.history[-1].motor_cmd[2] < 0, 5)
+    t_rev = next(i.t for i in list(rig.history) if i.motor_cmd[2] < 0)
+    assert ros.spin_until(lambda: rig.history[-1].t >= t_rev + 1.0, 10)
+    hist = [i for i in list(rig.history) if i.t >= t_rev - 0.05]
+    st = hist[-1].truth
+    print(f"plant after the reversal: omega {st.omega}, f {st.f}, on ground {st.on_ground}")
+    assert st.on_ground and not st.crashed
+    assert st.omega[2] < 0 and st.f[2] < 0, (st.omega, st.f)            # motor 3 spins reversed, pushes down
+    assert np.all(np.delete(st.omega, 2) > 0) and np.all(np.delete(st.f, 2) > 0)
+    # each motor's thrust is the commanded one: eq 2.8 with k_T of the rotation direction (k_T_neg for
+    # motor 3) and eq 2.9 at the measured voltage, in the node, inverted by the plant at its own voltage
+    assert np.allclose(st.f, f, rtol=0.01), (st.f, f)
+    prop = rig.plant.vehicle.propulsion
+    assert np.allclose(st.omega, prop.omega_from_thrust(np.array(f)), rtol=0.005), st.omega
+    # it went through a real reversal: braked forward, stood still for the ESC restart, then spun backwards
+    w3 = np.array([i.truth.omega[2] for i in hist])
+    t3 = np.array([i.t for i in hist])
+    i_zero = int(np.argmax(w3 == 0.0))
+    i_neg = int(np.argmax(w3 < 0.0))
+    assert w3[0] > 0 and w3[i_zero] == 0.0 and i_neg > i_zero, w3
+    i_set = int(np.argmax(np.abs(np.array([i.truth.f[2] for i in hist]) - f[2]) < 0.05 * abs(f[2])))
+    print(f"motor 3: reversed command at t={t_rev:.2f} s, stopped after {t3[i_zero] - t_rev:.3f} s, "
+          f"turning backwards after {t3[i_neg] - t_rev:.3f} s, "
+          f"within 5 % of -0.6 N after {t3[i_set] - t_rev:.3f} s")
     rig.stop_stream()
     assert ros.spin_until(lambda: rig.emu.fcu.mode_name != "OFFBOARD", 10)
 
