@@ -6,3 +6,5 @@ evaluate: step
 # the mission takes off to step_start; the jump happens step_hold_s after take-off completes. The
 # evaluation finds the jump in the reference itself (first change of the goal).
 step: {goal: [-1.0, 0.0, 1.0, 3.14159265]}
+# position and yaw with the NMPC's predicted trajectories around the jump (Fig 4.12-4.13)
+plots: [predictions]

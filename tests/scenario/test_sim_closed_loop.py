@@ -66,3 +66,29 @@ def test_sigterm_shuts_everything_down_cleanly(tmp_path):
     for name in ("sim", "link", "estimation", "control"):
         assert "stopped" in (out / "logs" / f"{name}.log").read_text(), name   # each shut down in order
     assert alive(out) == []
+
+
+def test_step_settles_within_the_thesis_time_and_plots_the_predictions(tmp_path):
+    """Thesis 4.8.1: from (1, 0, 3) yaw 0 to (-1, 0, 1) yaw 180 deg, settled (10 cm, 10 deg) in < 2.5 s,
+    through NMPC + allocation + MAVLink + emulator; the predictions plot shows the planned horizons.
+    The run records by default (no --no-record): the MCAP holds the flight, `safemav report` reads it."""
+    from mcap.reader import make_reader
+    out = tmp_path / "step"
+    r = subprocess.run(SAFEMAV + ["sim", "step", "--seed", "1", "--quiet", "--out", str(out)],
+                       capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    m = json.loads((out / "metrics.json").read_text())["metrics"]
+    assert m["settle_time_s"] is not None and m["settle_time_s"] < 2.5, m["settle_time_s"]
+    assert m["overshoot_m"] < 0.10 and m["nmpc_fallbacks"] == 0, m
+    assert (out / "predictions.png").stat().st_size > 20_000
+    with open(out / "flight.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = {ch.topic: summary.statistics.channel_message_counts.get(i, 0) for i, ch in summary.channels.items()}
+    sim_s = m["simulated_s"]
+    assert counts["/ground_truth/odometry"] > 0.9 * 100 * sim_s, counts    # 100 Hz truth, the whole run
+    assert counts["/nmpc/predicted_path"] > 0 and counts["/motor_commands"] > 0, counts
+    r = subprocess.run(SAFEMAV + ["report", str(out / "flight.mcap"), "--out", str(out / "report")],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "tracking (" in r.stdout and (out / "report" / "position.png").stat().st_size > 20_000
+    assert json.loads((out / "report" / "metrics.json").read_text())["tracking"]["rmse_norm_m"] > 0.0

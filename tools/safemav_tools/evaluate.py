@@ -7,6 +7,7 @@ Series (numpy arrays, one row per message, column 0 = stamp in s):
   nmpc    t, solve_ms, fallback, deadline_missed, iterations, misses_total, fallbacks_total
   alloc   (same columns as nmpc)
   motors  t, thrust(6), reversed(6), failed(6)
+  pred    t_published, t_predicted, r(3), yaw      the NMPC's predicted paths, one row per pose
   mission [(t, state, reason)], events [(t, node, level, message)]
 """
 from __future__ import annotations
@@ -561,7 +562,78 @@ def plot(series, sc, out: Path) -> list[Path]:
         paths += eval_writing.plots(series, sc, out)
     if "landing" in (sc.get("plots") or []):
         paths += plot_landing(series, sc, out)
+    if "predictions" in (sc.get("plots") or []):
+        paths += plot_predictions(series, sc, out)
     return paths
+
+
+def prediction_paths(pred: np.ndarray, t0: float, t1: float, every_s: float) -> list[np.ndarray]:
+    """The predicted paths published in [t0, t1], at most one per ``every_s``: a list of
+    (n, 5) arrays (t_predicted, r(3), yaw), each in the order the NMPC sent it."""
+    if len(pred) == 0:
+        return []
+    out, last = [], -np.inf
+    stamps, first = np.unique(pred[:, 0], return_index=True)
+    bounds = list(first[1:]) + [len(pred)]
+    for ts, i0, i1 in zip(stamps, first, bounds):
+        if ts < t0 or ts > t1 or ts - last < every_s - 1e-9:
+            continue
+        out.append(pred[i0:i1, 1:6])
+        last = ts
+    return out
+
+
+def plot_predictions(series, sc: dict, out: Path, before_s: float = 1.0, after_s: float = 4.0,
+                     every_s: float = 0.2) -> list[Path]:
+    """Position and yaw with the NMPC's predicted trajectories around the step (thesis Fig 4.12-4.13):
+    truth, reference and, every ``every_s``, the horizon the NMPC planned at that instant."""
+    gt, ref, pred = series["gt"], series["ref"], series.get("pred", np.zeros((0, 1)))
+    if len(gt) < 2 or len(pred) == 0:
+        return []
+    m = step(series, sc) if sc.get("step") else {}
+    t_s = m.get("step_time_s")
+    t0, t1 = (t_s - before_s, t_s + after_s) if t_s is not None else (gt[0, 0], gt[-1, 0])
+    paths = prediction_paths(pred, t0, t1, every_s)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axs = plt.subplots(4, 1, figsize=(9, 9), sharex=True)
+    g = gt[(gt[:, 0] >= t0) & (gt[:, 0] <= t1 + 1.0)]
+    r = ref[(ref[:, 0] >= t0) & (ref[:, 0] <= t1 + 1.0)] if len(ref) else ref
+    cmap = plt.get_cmap("viridis")
+    yaw_gt = np.unwrap([quat.yaw(q) for q in g[:, 4:8]])
+
+    def near_truth(t, yaw):     # the branch of each yaw closest to the truth's (both may go either way round)
+        y_gt = np.interp(t, g[:, 0], yaw_gt)
+        return yaw + 2 * np.pi * np.round((y_gt - yaw) / (2 * np.pi))
+    for i, lab in enumerate(["x [m]", "y [m]", "z [m]", "yaw [deg]"]):
+        a = axs[i]
+        for k, pth in enumerate(paths):
+            if i == 3:
+                yp = np.unwrap(pth[:, 4])
+                v = np.degrees(yp + (near_truth(pth[:1, 0], yp[:1]) - yp[0]))
+            else:
+                v = pth[:, 1 + i]
+            a.plot(pth[:, 0], v, lw=0.7, alpha=0.8, color=cmap(k / max(1, len(paths) - 1)),
+                   label="NMPC predictions" if k == 0 else None)
+        a.plot(g[:, 0], np.degrees(yaw_gt) if i == 3 else g[:, 1 + i], "k", lw=1.6, label="truth")
+        if len(r):
+            rv = (np.degrees(near_truth(r[:, 0], np.array([quat.yaw(q) for q in r[:, 4:8]]))) if i == 3
+                  else r[:, 1 + i])
+            a.step(r[:, 0], rv, "r--", where="post", lw=1.0, label="reference")
+        if t_s is not None:
+            a.axvline(t_s, color="grey", lw=0.6, ls=":")
+        a.set_ylabel(lab)
+    axs[0].legend(loc="upper right", fontsize=8)
+    axs[-1].set_xlabel("t [s]")
+    axs[-1].set_xlim(t0, t1 + 1.0)
+    fig.suptitle(f"{sc.get('_name', '')}: position, yaw and the NMPC's predictions every {every_s:g} s "
+                 f"({len(paths)} horizons; Fig 4.12-4.13 style)", fontsize=10)
+    fig.tight_layout()
+    p = out / "predictions.png"
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    return [p]
 
 
 def _fmt(v) -> str:

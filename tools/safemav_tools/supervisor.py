@@ -12,7 +12,7 @@ class Supervisor:
     def __init__(self, use_sim_time: bool, domain_id: int):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from nav_msgs.msg import Odometry
+        from nav_msgs.msg import Odometry, Path
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from rclpy.parameter import Parameter
@@ -36,7 +36,7 @@ class Supervisor:
         self.mission_reason = ""
         self._state_since = 0.0
         self.s = {k: [] for k in ("gt", "ref", "health", "nmpc", "alloc", "mpc", "mission", "events", "fcu",
-                                  "motors", "odom", "target_gt", "target_est")}
+                                  "motors", "odom", "target_gt", "target_est", "pred")}
         self._last_gt = None
         self._last_ref = None
         n = self.node
@@ -52,6 +52,7 @@ class Supervisor:
         n.create_subscription(DiagnosticArray, T.DIAGNOSTICS, self._on_diag, 100)
         n.create_subscription(FcuState, T.FCU_STATE, self._on_fcu, QOS_LATCHED)
         n.create_subscription(MotorCommands, T.MOTOR_COMMANDS, self._on_motors, QOS_STREAM)
+        n.create_subscription(Path, T.NMPC_PATH, self._on_pred, 10)
         self._subscribe_arm(n, T, QOS_STREAM, QOS_LATCHED)
         # landing on a moving target: the ground vehicle's true pose (camera simulation) and the tracker's estimate
         n.create_subscription(Odometry, T.GROUND_TRUTH_TARGET, self._on_target_gt, QOS_STREAM)
@@ -117,6 +118,15 @@ class Supervisor:
         p, q = m.pose.pose.position, m.pose.pose.orientation
         t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
         self.s["odom"].append((t, p.x, p.y, p.z, q.x, q.y, q.z, q.w))
+
+    def _on_pred(self, m):
+        """The NMPC's predicted path (10 Hz, every 5th node): one row per pose,
+        (published at, predicted for, x, y, z, yaw); a path's rows share their first column."""
+        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        for ps in m.poses:
+            p, q = ps.pose.position, ps.pose.orientation
+            yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+            self.s["pred"].append((t, ps.header.stamp.sec + 1e-9 * ps.header.stamp.nanosec, p.x, p.y, p.z, yaw))
 
     def _on_ref(self, m):
         if not m.points or not m.points[0].transforms:
