@@ -15,14 +15,15 @@ VENV = Path(sys.prefix)
 
 @pytest.fixture(scope="module")
 def ros_ws_install(tmp_path_factory):
-    """Build the Python packages of ros_ws (the interfaces are already built by the set-up: the underlay)."""
+    """Build the Python packages of ros_ws as the README says (`colcon build --symlink-install`: one
+    install/<package>/ per package; the interfaces, built by the set-up, are the underlay)."""
     base = tmp_path_factory.mktemp("colcon")
     underlay = ROOT / "ros_ws" / "install"
     env = dict(os.environ)
     env["AMENT_PREFIX_PATH"] = f"{underlay}:{VENV}"
     env["CMAKE_PREFIX_PATH"] = f"{underlay}:{VENV}"
     env["PATH"] = f"{VENV / 'bin'}:{env['PATH']}"
-    cmd = [str(VENV / "bin" / "colcon"), "--log-base", str(base / "log"), "build", "--merge-install",
+    cmd = [str(VENV / "bin" / "colcon"), "--log-base", str(base / "log"), "build", "--symlink-install",
            "--build-base", str(base / "build"), "--install-base", str(base / "install"),
            "--packages-skip", "safemav_interfaces"]
     r = subprocess.run(cmd, cwd=ROOT / "ros_ws", env=env, capture_output=True, text=True, timeout=300)
@@ -45,18 +46,21 @@ def test_every_node_has_an_executable(ros_ws_install):
     nodes = node_executables()
     assert len(nodes) >= 8
     for name, target in nodes.items():
-        exe = ros_ws_install / "lib" / "safemav" / name
+        exe = ros_ws_install / "safemav" / "lib" / "safemav" / name
         assert exe.is_file() and os.access(exe, os.X_OK), f"missing ros2 run executable {exe}"
         module = target.split(":")[0]
         assert importlib.util.find_spec(module) is not None, f"{name}: module {module} does not exist"
+    for name in ("bridge_node", "gcs"):                       # ros2 run safemav_bridge bridge_node
+        exe = ros_ws_install / "safemav_bridge" / "lib" / "safemav_bridge" / name
+        assert exe.is_file() and os.access(exe, os.X_OK), f"missing ros2 run executable {exe}"
 
 
 def test_an_installed_executable_starts_and_publishes(ros_ws_install, ros):
     env = dict(os.environ)
-    site = ros_ws_install / "lib" / "python3.11" / "site-packages"
+    site = ros_ws_install / "safemav" / "lib" / "python3.11" / "site-packages"
     env["PYTHONPATH"] = f"{site}:{env.get('PYTHONPATH', '')}"
     env["ROS_DOMAIN_ID"] = str(ros.domain_id)
-    exe = ros_ws_install / "lib" / "safemav" / "mission_node"
+    exe = ros_ws_install / "safemav" / "lib" / "safemav" / "mission_node"
     proc = subprocess.Popen([str(exe), "--ros-args", "-p", "rate_hz:=20.0"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:

@@ -58,7 +58,7 @@ def test_broken_parameter_file_stops_with_one_line_naming_file_key_value(tmp_pat
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, r.stderr
     assert str(bad) in lines[0] and "horizon_steps" in lines[0] and "-5" in lines[0] and ">= 2" in lines[0]
-    assert not (tmp_path / "o" / "logs").exists()      # nothing was started
+    assert not (tmp_path / "o").exists()               # nothing was started, no empty run directory left
 
 
 def test_wrong_type_and_unknown_key_are_refused(tmp_path):

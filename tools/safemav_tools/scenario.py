@@ -114,7 +114,6 @@ def run_scenario(args) -> int:
     # a real flight runs until the mission lands or the operator stops it (Ctrl-C), unless --duration
     duration = float(args.duration if args.duration is not None else (float("inf") if real else sc["duration_s"]))
     out = Path(args.out) if args.out else ROOT / "runs" / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
-    out.mkdir(parents=True, exist_ok=True)
     sets = [x for x in sc.get("set", []) if not (real and x.startswith("sim."))] + list(args.sets)
     graph_name = sc.get("real_graph", "real") if real else sc["graph"]
     extra_files = list(sc.get("params", [])) + list(args.params)
@@ -146,6 +145,7 @@ def run_scenario(args) -> int:
     except (LaunchError, P.ParamError) as e:
         print(f"safemav: {e}", file=sys.stderr)
         return 2
+    out.mkdir(parents=True, exist_ok=True)      # only a launch that will run gets a run directory
     # evaluate the fault that is really scheduled (a --set may have moved it to another motor or time)
     for p in procs:
         for n in p.nodes:
