@@ -28,17 +28,18 @@ def alive(out: Path) -> list[int]:
 
 def test_hover_through_the_whole_stack(tmp_path):
     out = tmp_path / "hover"
-    r = subprocess.run(SAFEMAV + ["sim", "hover", "--duration", "14", "--seed", "3", "--no-record", "--quiet",
+    r = subprocess.run(SAFEMAV + ["sim", "hover", "--duration", "20", "--seed", "1", "--no-record", "--quiet",
                                   "--out", str(out)], capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     doc = json.loads((out / "metrics.json").read_text())
     m = doc["metrics"]
-    assert doc["completed"] and doc["scenario"] == "hover" and doc["seed"] == 3
+    assert doc["completed"] and doc["scenario"] == "hover" and doc["seed"] == 1
     assert all(code == 0 for code in m["process_exit_codes"].values()), m["process_exit_codes"]
     # (the supervisor may join after the first states: MissionState is latched, the last one is certain)
     assert m["mission_states"][-1] == "Hold" and "Landed" not in m["mission_states"], m["mission_states"]
     assert m["hover_rmse_m"] < 0.10, m["hover_rmse_m"]
-    assert m["nmpc_ticks"] > 0.5 * 100 * (14 - 3)        # the NMPC ran at 100 Hz (seen from the supervisor)
+    assert m["nmpc_ticks"] > 0.5 * 100 * (20 - 3)        # the NMPC ran at 100 Hz (seen from the supervisor)
+    assert abs(m["simulated_s"] - 20.0) < 0.5 and 0.0 < m["real_time_factor"] < 100.0, m   # sim s per wall s
     assert (out / "position.png").stat().st_size > 10_000
     assert alive(out) == []                              # nothing left behind
 
