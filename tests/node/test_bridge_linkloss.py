@@ -78,7 +78,7 @@ def test_killing_the_ground_station_mid_flight_changes_nothing_onboard(tmp_path,
     port = free_port()
     out = tmp_path / "run"
     env = dict(os.environ, SAFEMAV_BRIDGE_KEYS=str(keys), PYTHONUNBUFFERED="1")
-    run = subprocess.Popen(SAFEMAV + ["sim", "hover_bridge", "--duration", "13", "--seed", "3", "--no-record", "--quiet",
+    run = subprocess.Popen(SAFEMAV + ["sim", "hover_bridge", "--duration", "20", "--seed", "3", "--no-record", "--quiet",
                                       "--out", str(out),
                                       "--set", f"bridge.zenoh.listen=tls/127.0.0.1:{port}"],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT, env=env)
@@ -130,7 +130,7 @@ def test_killing_the_ground_station_mid_flight_changes_nothing_onboard(tmp_path,
     assert "ground" in m["process_exit_codes"]                       # the bridge ran in the graph
     # the mission never left its hover: no state after Hold, the hold policy changed nothing
     assert m["mission_states"][-1] == "Hold" and not {"Land", "Abort", "Landed"} & set(m["mission_states"])
-    assert m["mission_last_reason"] == "take-off complete: hovering"
+    assert m["mission_last_reason"] == "hold commanded"               # the link-loss policy's hold, nothing else
     assert m["hover_rmse_m"] < 0.05, m["hover_rmse_m"]
 
     ev = _events(m)

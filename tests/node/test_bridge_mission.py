@@ -157,7 +157,8 @@ def test_ground_commands_reach_the_real_mission_node_and_take_effect(ros, keys):
         # goto: the mission's reference heads for the goal and the MAV follows it
         r = command(ros, link, "goto", goal=[6.0, 0.0, 2.0, 0.0])
         assert r["accepted"] and r["stage"] == "service" and r["reason"] == "going" and r["state"] == "Hold", r
-        # (Hold -> Hold is no transition: the published state and reason stay; the reference changes)
+        # (Hold -> Hold is no transition; the published reason says what was commanded)
+        assert ros.spin_until(lambda: on_ros("Hold", "goto commanded"), timeout=5)
         assert ros.spin_until(lambda: ref_points(world.last_ref_msg)[-1, 0] > 0.5, timeout=5)
         assert ros.spin_until(lambda: world.r[0] > 0.5, timeout=15), world.r   # it moved toward x = 6
         assert world.r[0] < 5.0                                                  # and has not arrived
@@ -165,6 +166,10 @@ def test_ground_commands_reach_the_real_mission_node_and_take_effect(ros, keys):
         # hold: the reference freezes where it is, short of the goal
         r = command(ros, link, "hold")
         assert r["accepted"] and r["reason"] == "holding" and r["state"] == "Hold", r
+        assert ros.spin_until(lambda: on_ros("Hold", "hold commanded"), timeout=5)
+        # resume: the bridge lets it through (holding), the mission has no interrupted plan to go back to
+        r = command(ros, link, "resume")
+        assert not r["accepted"] and r["stage"] == "service" and "nothing to resume" in r["reason"], r
         # one point over the whole horizon (the goto's reference was a moving one)
         assert ros.spin_until(lambda: np.ptp(ref_points(world.last_ref_msg), axis=0).max() < 1e-9, timeout=5)
         held = ref_points(world.last_ref_msg)
@@ -208,5 +213,6 @@ def test_ground_commands_reach_the_real_mission_node_and_take_effect(ros, keys):
         assert ros.spin_until(lambda: world.r[2] < z_abort - 0.2, timeout=10)   # it descends
         assert bridge.diag.counters.get("commands_accepted") == 5
         assert bridge.diag.counters.get("commands_rejected") == 1
+        assert bridge.diag.counters.get("commands_refused_onboard") == 1          # the resume
     finally:
         link.close()

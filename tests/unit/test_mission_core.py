@@ -162,3 +162,52 @@ def test_auto_start_retries_refused_preflight_then_gives_up_and_leaves_it_to_the
     assert m.state == IDLE and out.request_arm is None
     ok, _ = m.command(12.0, "start")            # ... the operator starts it
     assert ok and m.state == ARMING
+
+
+def test_hold_then_resume_continues_the_mission_where_it_stopped():
+    """hold mid-way, a goto elsewhere, then resume: back to the interrupted point, the remaining
+    waypoints in order, then the mission ends as planned (lands); resume without a held mission is refused."""
+    p = P.build(MissionParams, {})
+    log = {"t_hold": None, "p_hold": None, "resumed": None, "after": [], "seq": []}
+
+    def ops(t, m, out, v):
+        if not log["seq"] or log["seq"][-1] != m.state:
+            log["seq"].append(m.state)
+        if out.state == WAYPOINT and m.wp_index == 1 and log["t_hold"] is None:
+            ok, _ = m.command(t, "hold")
+            assert ok
+            log["t_hold"], log["p_hold"] = t, m._ref_now(t)[0].copy()
+        elif log["t_hold"] is not None and log["resumed"] is None:
+            if abs(t - log["t_hold"] - 3.0) < 1e-6:
+                assert m.command(t, "goto", np.array([0.5, 0.5, 2.0, 0.0]))[0]
+                assert m.state == HOLD and m.reason == "goto commanded"     # the state says what is going on
+            if abs(t - log["t_hold"] - 8.0) < 1e-6:
+                ok, msg = m.command(t, "resume")
+                assert ok, msg
+                log["resumed"] = t
+        elif log["resumed"] is not None and out.state == WAYPOINT:
+            log["after"].append(out.reference.r[0].copy())
+        if not log["seq"] or log["seq"][-1] != m.state:
+            log["seq"].append(m.state)
+    m, _ = fly(p, t_end=120, on_state=lambda t, m, out, v: ops(round(t, 2), m, out, v))
+    assert log["seq"] == [IDLE, ARMING, TAKEOFF, WAYPOINT, HOLD, WAYPOINT, LAND, LANDED], log["seq"]
+    after = np.array(log["after"])
+    # the transfer goes back to the point where the hold stopped the mission ...
+    assert np.min(np.linalg.norm(after - log["p_hold"], axis=1)) < 0.02
+    # ... and the waypoints not yet reached are all visited after the resume, in order
+    later = p.waypoint_list()[1:]
+    hits = [int(np.argmin(np.linalg.norm(after - np.array(wp[:3]), axis=1))) for wp in later]
+    assert all(np.min(np.linalg.norm(after - np.array(wp[:3]), axis=1)) < 0.05 for wp in later)
+    assert hits == sorted(hits)
+    assert m.wp_index == len(p.waypoint_list())
+
+
+def test_resume_without_a_held_mission_is_refused():
+    p = P.build(MissionParams, {"mission": ("hover", "test")})
+    out = {}
+
+    def ops(t, m, o, v):
+        if o.state == HOLD and "r" not in out:
+            out["r"] = m.command(t, "resume")
+    fly(p, t_end=20, on_state=ops)
+    assert out["r"][0] is False and "nothing to resume" in out["r"][1]

@@ -21,7 +21,7 @@ from safemav.common.vehicle import Vehicle
 
 from safemav.tracking.landing import LandingParams
 
-from .trajectory import Segment, Trajectory, polyline_path, waypoint_trajectory, wavy_print_path, wrap
+from .trajectory import Segment, Shifted, Trajectory, polyline_path, waypoint_trajectory, wavy_print_path, wrap
 
 IDLE, ARMING, TAKEOFF, WAYPOINT, HOLD, LAND, LANDED, ABORT = (
     "Idle", "Arming", "TakeOff", "Waypoint", "Hold", "Land", "Landed", "Abort")
@@ -190,10 +190,15 @@ class Mission:
         self._touch_since = None
         self._changed = False
         self._arm_request = None
+        self._paused = None     # (trajectory, t, arrivals) of a mission interrupted by "hold" (for "resume")
 
     # ------------------------------------------------------------------ transitions
-    def _go(self, t: float, state: str, reason: str) -> None:
+    def _go(self, t: float, state: str, reason: str, note: bool = False) -> None:
+        """Enter ``state``; already in it, nothing changes, unless ``note`` (an operator command that
+        keeps the state, e.g. a goto while holding): then the reason says what was commanded."""
         if state == self.state:
+            if note and reason != self.reason:
+                self.reason, self._changed = reason, True
             return
         self.previous, self.state, self.reason, self.t_state = self.state, state, reason, t
         self._changed = True
@@ -211,20 +216,27 @@ class Mission:
                     self.reason = "pre-flight checks failed: " + "; ".join(why)
                     return False, self.reason
             self._started = True
+            self._paused = None
             self._go(t, ARMING, "start commanded")
             self._arm_request = True
             return True, "starting"
         if mode in ("hold", "land", "abort", "goto", "resume") and self.state not in FLYING:
             return False, f"{mode} needs a flying vehicle (state {self.state})"
         if mode == "hold":
+            if self.state == WAYPOINT:          # the mission's plan is kept for "resume"
+                self._paused = (self.traj, t, list(self.arrivals))
             here = self._ref_now(t)
             self.traj = Trajectory.hold(t, here[0], here[3])
-            self._go(t, HOLD, "hold commanded")
+            self._go(t, HOLD, "hold commanded", note=True)
             return True, "holding"
+        if mode == "resume":
+            return self._resume(t)
         if mode == "land":
+            self._paused = None
             self._start_land(t, "land commanded")
             return True, "landing"
         if mode == "abort":
+            self._paused = None
             self._start_land(t, "abort commanded", state=ABORT)
             return True, "aborting: landing now"
         if mode == "goto":
@@ -236,9 +248,27 @@ class Mission:
             seg = Segment(t, here[0], goal[:3], here[3], goal[3], self.p.cruise_speed_mps, self.p.max_accel_mps2,
                           math.radians(self.p.yaw_rate_dps))
             self.traj = Trajectory([seg])
-            self._go(t, HOLD, "goto commanded")
+            self._go(t, HOLD, "goto commanded", note=True)
             return True, "going"
-        return False, f"unknown mode {mode!r} (start, hold, land, abort, goto)"
+        return False, f"unknown mode {mode!r} (start, hold, resume, land, abort, goto)"
+
+    def _resume(self, t: float) -> tuple[bool, str]:
+        """Back to the point where "hold" interrupted the mission (a transfer from wherever the vehicle
+        holds now, e.g. after a goto), then the rest of the plan, played later by the pause. The reference
+        velocity steps from 0 to the plan's velocity there, as it stepped to 0 at the hold."""
+        if self.state != HOLD or self._paused is None:
+            return False, f"nothing to resume (state {self.state}; resume continues a mission stopped by hold)"
+        traj0, t_hold, arrivals = self._paused
+        here = self._ref_now(t)
+        p_h, _, _, yaw_h, _ = traj0.sample(t_hold)
+        transfer = Segment(t, here[0], p_h, here[3], yaw_h, self.p.cruise_speed_mps, self.p.max_accel_mps2,
+                           math.radians(self.p.yaw_rate_dps))
+        shift = transfer.t_end - t_hold
+        self.traj = Trajectory([transfer, Shifted(traj0, shift)])
+        self.arrivals = [a + shift if a > t_hold else a for a in arrivals]
+        self._paused = None
+        self._go(t, WAYPOINT, f"resumed after {t - t_hold:.1f} s")
+        return True, "resuming"
 
     def _ref_now(self, t: float):
         if self.traj is None:

@@ -82,6 +82,20 @@ class Segment:
         return self.t0 + self.duration
 
 
+class Shifted:
+    """A trajectory (or segment) played ``shift_s`` later: sample(t) = inner.sample(t - shift_s)."""
+
+    def __init__(self, inner, shift_s: float):
+        self.inner, self.shift_s = inner, float(shift_s)
+
+    @property
+    def t_end(self) -> float:
+        return self.inner.t_end + self.shift_s
+
+    def sample(self, t: float):
+        return self.inner.sample(t - self.shift_s)
+
+
 class Trajectory:
     """A sequence of segments; before the first / after the last it holds the end points."""
 
