@@ -1,6 +1,7 @@
 """Recorder as a separate process: no loss at twice the graph's nominal rates; SIGKILL + recover."""
 from __future__ import annotations
 
+import array
 import os
 import signal
 import subprocess
@@ -9,6 +10,7 @@ import threading
 import time
 from pathlib import Path
 
+from safemav.common import topics as T
 from safemav.record import loadgen
 from safemav.record.bag import recover
 
@@ -28,6 +30,12 @@ def _same(ref, other, path="msg"):
         for f in ref.get_fields_and_field_types():
             _same(getattr(ref, f), getattr(other, f), f"{path}.{f}")
         return
+    if isinstance(ref, bytes) and len(ref) == 1 and isinstance(other, int):  # octet: bytes in rclpy
+        assert ref[0] == other, f"{path}: {ref!r} != {other!r}"
+        return
+    if isinstance(ref, array.array) and ref.typecode == "B":  # uint8[] (image pixels): as a whole
+        assert bytes(ref) == bytes(other), f"{path}: the {len(ref)} bytes differ"
+        return
     if isinstance(ref, (str, bool, int, float)):
         assert ref == other, f"{path}: {ref!r} != {other!r}"
         return
@@ -46,6 +54,11 @@ def _start_recorder(tmp_path: Path, domain: int, extra: list[str] = ()) -> tuple
     return proc, out
 
 
+def _from_loadgen(topic: str, dec) -> bool:
+    """The recorder records its own /diagnostics too: only the load generator's are counted."""
+    return topic != T.DIAGNOSTICS or all(s.hardware_id == loadgen.DIAG_HARDWARE_ID for s in dec.status)
+
+
 def _decoded_by_topic(path: Path) -> dict[str, list]:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -53,8 +66,32 @@ def _decoded_by_topic(path: Path) -> dict[str, list]:
     with open(path, "rb") as f:
         r = make_reader(f, decoder_factories=[DecoderFactory()])
         for _, ch, _, dec in r.iter_decoded_messages(topics=list(loadgen.GRAPH), log_time_order=False):
-            out.setdefault(ch.topic, []).append(dec)
+            if _from_loadgen(ch.topic, dec):
+                out.setdefault(ch.topic, []).append(dec)
     return out
+
+
+def _scheduled(scale: float, duration_s: float) -> dict[str, int]:
+    """How many messages loadgen.run publishes per topic when it keeps up."""
+    n: dict[str, int] = {t: 0 for t in loadgen.GRAPH}
+    for _, t, _ in loadgen.publish_schedule({t: r * scale for t, (_, r) in loadgen.GRAPH.items()}, duration_s):
+        n[t] += 1
+    return n
+
+
+def test_the_graph_table_covers_every_published_topic():
+    """Every topic of topics.py is in loadgen's graph except the ones no node publishes at a rate."""
+    names = {getattr(T, a) for a in dir(T) if a.isupper() and isinstance(getattr(T, a), str)
+             and getattr(T, a).startswith("/") and not a.startswith("SRV_")}
+    assert names - set(loadgen.GRAPH) == {T.ARM_SURFACE}  # latched, published once
+    assert set(loadgen.GRAPH) - names == {loadgen.FCU_ATTITUDE}
+    img = loadgen.make_message(T.CAMERA_IMAGE, 3)
+    assert (img.width, img.height, img.encoding, img.step, len(img.data)) == (752, 480, "mono8", 752, 752 * 480)
+    from safemav.tracking.camsim import CameraSimParams
+    cam = CameraSimParams().camera  # the camera simulation's image size and rate
+    assert (img.width, img.height) == (cam.width, cam.height)
+    assert loadgen.GRAPH[T.CAMERA_IMAGE][1] == cam.rate_hz
+    assert bytes(img.data) != bytes(loadgen.make_message(T.CAMERA_IMAGE, 4).data)
 
 
 def test_no_loss_at_twice_the_nominal_rates(ros, tmp_path):
@@ -70,9 +107,14 @@ def test_no_loss_at_twice_the_nominal_rates(ros, tmp_path):
             proc.kill()
             proc.wait()
     assert proc.returncode == 0, log
-    assert res["total"] >= 21000  # 4300 msg/s for 5 s
+    # the load generator published its whole schedule: 2 x 3252 msg/s for 5 s, 200 images of 361 kB
+    assert res["published"] == _scheduled(2.0, 5.0)
+    assert res["total"] >= 32000
     got = _decoded_by_topic(out)
-    assert {t: len(got.get(t, [])) for t in res["published"]} == res["published"], log
+    recorded = {t: len(got.get(t, [])) for t in res["published"]}
+    print(f"2x nominal: published {res['total']} messages in {res['elapsed_s']:.2f} s "
+          f"(max publisher lag {res['max_lag_s'] * 1e3:.0f} ms), recorded {sum(recorded.values())}")
+    assert recorded == res["published"], log
     # the messages are the ones published, in order (every 4th one decoded field by field here;
     # test_record_node compares every message of every type with two independent readers)
     for topic, msgs in got.items():
@@ -122,4 +164,6 @@ def test_sigkill_leaves_a_recoverable_file(ros, tmp_path):
     # and independent readers accept the rebuilt file
     from rosbags.highlevel import AnyReader
     with AnyReader([res.output]) as r:
-        assert sum(1 for c, _, _ in r.messages() if c.topic in loadgen.GRAPH) == recovered
+        assert sum(1 for c, _, raw in r.messages() if c.topic in loadgen.GRAPH
+                   and _from_loadgen(c.topic, r.deserialize(raw, c.msgtype) if c.topic == T.DIAGNOSTICS else None)
+                   ) == recovered

@@ -7,7 +7,7 @@ see README.md "Topics" for the table; keep both in sync.
 CLOCK = "/clock"                          # rosgraph_msgs/Clock, sim only
 IMU = "/imu"                              # sensor_msgs/Imu, 400 Hz, frame imu (FLU, IMU frame S)
 MOCAP_POSE = "/mocap/pose"                # geometry_msgs/PoseStamped, 100 Hz, world (ENU) → marker frame V
-BATTERY = "/battery"                      # sensor_msgs/BatteryState, 10 Hz
+BATTERY = "/battery"                      # sensor_msgs/BatteryState, 2 Hz (the FCU's BATTERY_STATUS)
 FCU_STATE = "/fcu/state"                  # safemav_interfaces/FcuState, 2 Hz + on change
 ODOMETRY = "/odometry"                    # nav_msgs/Odometry, 400 Hz, world → body (B, FLU)
 REFERENCE = "/reference"                  # trajectory_msgs/MultiDOFJointTrajectory, horizon references, 20-100 Hz
@@ -19,7 +19,7 @@ NMPC_PATH = "/nmpc/predicted_path"        # nav_msgs/Path, 10 Hz (downsampled ho
 NMPC_STATS = "/nmpc/stats"                # safemav_interfaces/SolverStats, 100 Hz
 MPC_STATS = "/mpc/stats"                  # safemav_interfaces/SolverStats
 ALLOCATION_STATS = "/allocation/stats"    # safemav_interfaces/SolverStats, 100 Hz
-MISSION_STATE = "/mission/state"          # safemav_interfaces/MissionState, 10 Hz + on change
+MISSION_STATE = "/mission/state"          # safemav_interfaces/MissionState, 2 Hz + on change, latched
 TARGET = "/target"                        # safemav_interfaces/TargetState, 20 Hz
 CAMERA_IMAGE = "/camera/image"            # sensor_msgs/Image, 20 Hz, camera frame
 ARM_COMMAND = "/arm/command"              # safemav_interfaces/ArmCommand, 100 Hz

@@ -316,10 +316,16 @@ FIGURES = (("position", fig_position), ("attitude", fig_attitude), ("motor_healt
            ("motor_commands", fig_commands), ("tracking_error", fig_errors))
 
 
+def default_out(path: str | Path) -> Path:
+    """Where ``safemav report FILE`` writes without ``--out``: ``<file stem>_report/`` next to FILE."""
+    path = Path(path)
+    return path.with_name(path.stem + "_report")
+
+
 def report(path: str | Path, out: str | Path | None = None) -> dict:
     """Write the figures and ``metrics.json`` into ``out`` (default ``<file stem>_report/``)."""
     path = Path(path)
-    out = Path(out) if out is not None else path.with_name(path.stem + "_report")
+    out = Path(out) if out is not None else default_out(path)
     out.mkdir(parents=True, exist_ok=True)
     series = load_series(path, list(TOPICS))
     outliers = {}
@@ -372,5 +378,5 @@ def main(argv: list[str] | None = None) -> int:
     if tr:
         print(f"tracking ({tr['state_topic']}): RMSE {tr['rmse_norm_m']:.3f} m, max {tr['max_norm_m']:.3f} m, "
               f"yaw RMSE {tr['rmse_yaw_deg']:.2f} deg")
-    print(f"metrics: {Path(m['figures'][0]).parent / 'metrics.json' if m['figures'] else a.out}")
+    print(f"metrics: {(Path(a.out) if a.out is not None else default_out(a.file)) / 'metrics.json'}")
     return 0
