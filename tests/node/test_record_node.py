@@ -1,6 +1,8 @@
 """Recorder node in-process: what independent readers get back is what was published; replay."""
 from __future__ import annotations
 
+import array
+
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 
@@ -21,6 +23,12 @@ def _same(ref, other, path="msg"):
         for f in ref.get_fields_and_field_types():
             _same(getattr(ref, f), getattr(other, f), f"{path}.{f}")
         return
+    if isinstance(ref, bytes) and len(ref) == 1 and isinstance(other, int):  # octet: bytes in rclpy
+        assert ref[0] == other, f"{path}: {ref!r} != {other!r}"
+        return
+    if isinstance(ref, array.array) and ref.typecode == "B":  # uint8[] (image pixels): as a whole
+        assert bytes(ref) == bytes(other), f"{path}: the {len(ref)} bytes differ"
+        return
     if isinstance(ref, (str, bool, int, float)):
         assert ref == other, f"{path}: {ref!r} != {other!r}"
         return
@@ -28,6 +36,11 @@ def _same(ref, other, path="msg"):
     assert len(a) == len(b), f"{path}: length {len(a)} != {len(b)}"
     for i, (x, y) in enumerate(zip(a, b)):
         _same(x, y, f"{path}[{i}]")
+
+
+def _from_loadgen(topic: str, dec) -> bool:
+    """The recorder records its own /diagnostics too: only the published ones are compared."""
+    return topic != "/diagnostics" or all(s.hardware_id == loadgen.DIAG_HARDWARE_ID for s in dec.status)
 
 
 def _record_graph(ros, path, late_topic="/late/odometry"):
@@ -71,7 +84,9 @@ def test_recording_read_back_with_rosbags_and_mcap(ros, tmp_path):
     with AnyReader([path]) as r:
         types = {c.topic: c.msgtype for c in r.connections}
         for c, _, raw in r.messages():
-            got.setdefault(c.topic, []).append(r.deserialize(raw, c.msgtype))
+            m = r.deserialize(raw, c.msgtype)
+            if _from_loadgen(c.topic, m):
+                got.setdefault(c.topic, []).append(m)
     assert types["/motor_health"] == "safemav_interfaces/msg/MotorHealth"
     assert types["/reference"] == "trajectory_msgs/msg/MultiDOFJointTrajectory"
     for topic, msgs in sent.items():
@@ -88,7 +103,8 @@ def test_recording_read_back_with_rosbags_and_mcap(ros, tmp_path):
         assert summary.statistics.chunk_count > 1
         assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
         for _, ch, msg, dec in reader.iter_decoded_messages(log_time_order=False):
-            got2.setdefault(ch.topic, []).append((msg, dec))
+            if _from_loadgen(ch.topic, dec):
+                got2.setdefault(ch.topic, []).append((msg, dec))
     for topic, msgs in sent.items():
         assert len(got2[topic]) == len(msgs)
         for a, (raw, dec) in zip(msgs, got2[topic]):

@@ -1,9 +1,10 @@
 """``safemav bench record``: sustained recording throughput without drops.
 
-The full graph's traffic (:mod:`safemav.record.loadgen`, 17 topics, nominal ≈ 2150 msg/s) is
-published by another process at increasing rate multiples; the recorder node runs here (one
-SingleThreadedExecutor, as under ``ros2 run``).  A step passes when every published message is in
-the file.  Reported: the highest passing rate (msg/s and MB/s), and the per-message cost of the
+The full graph's traffic (:mod:`safemav.record.loadgen`, 31 topics, nominal 3252 msg/s of which
+20 camera images/s of 361 kB) is published by another process at increasing rate multiples; the
+recorder node runs here (one SingleThreadedExecutor, as under ``ros2 run``).  A step passes when
+every published message is in the file (per topic; on /diagnostics the recorder's own messages are
+not counted).  Reported: the highest passing rate (msg/s and MB/s), and the per-message cost of the
 write path (``median_ms``/``p99_ms``: recorder callback → chunk builder, including chunk
 compression when a chunk closes) at that rate.
 """
@@ -16,6 +17,18 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+
+def _loadgen_diagnostics(path: Path) -> int:
+    """/diagnostics messages of the load generator in a recording (the recorder records its own too)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from .loadgen import DIAG_HARDWARE_ID
+    with open(path, "rb") as f:
+        r = make_reader(f, decoder_factories=[DecoderFactory()])
+        return sum(all(s.hardware_id == DIAG_HARDWARE_ID for s in d.status)
+                   for _, _, _, d in r.iter_decoded_messages(topics=["/diagnostics"], log_time_order=False))
 
 
 def _step(scale: float, duration_s: float, domain: int, tmp: Path) -> dict:
@@ -54,15 +67,17 @@ def _step(scale: float, duration_s: float, domain: int, tmp: Path) -> dict:
     finally:
         if gen.poll() is None:
             gen.kill()
+        rec.close()  # writes what is still queued: count after it
         counts = rec.counts()
-        rec.close()
         ex.shutdown(timeout_sec=1.0)
         rec.destroy_node()
         ctx.try_shutdown()
     published = pub["published"]
     recorded = {t: counts.get(t, 0) for t in published}
-    lost = sum(published.values()) - sum(recorded.values())
     size = path.stat().st_size if path.exists() else 0
+    if "/diagnostics" in recorded and size:
+        recorded["/diagnostics"] = _loadgen_diagnostics(path)
+    lost = sum(max(0, n - recorded[t]) for t, n in published.items())  # extra ones do not hide losses
     return {"scale": scale, "published": sum(published.values()), "recorded": sum(recorded.values()),
             "lost": lost, "matched": pub["matched"], "pub_rate_msgs_s": pub["rate_msgs_s"],
             "pub_max_lag_s": pub["max_lag_s"], "file_bytes": size, "elapsed_s": pub["elapsed_s"],
