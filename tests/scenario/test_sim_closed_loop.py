@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 SAFEMAV = [sys.executable, "-m", "safemav_tools.cli"]
 
@@ -44,10 +46,13 @@ def test_hover_through_the_whole_stack(tmp_path):
     assert alive(out) == []                              # nothing left behind
 
 
-def test_sigterm_shuts_everything_down_cleanly(tmp_path):
+@pytest.mark.parametrize("how", ["sigterm", "ctrl-c"])
+def test_sigterm_or_ctrl_c_shuts_everything_down_cleanly(tmp_path, how):
+    """SIGTERM to the launcher, or Ctrl-C in its terminal (SIGINT to the whole process group, the graph's
+    processes included): every process stops in order, none is left, the launcher exits 0."""
     out = tmp_path / "term"
     p = subprocess.Popen(SAFEMAV + ["sim", "hover", "--duration", "600", "--no-record", "--quiet", "--out", str(out)],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT)
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True)
     try:
         deadline = time.monotonic() + 120
         log = out / "logs" / "control.log"
@@ -56,7 +61,10 @@ def test_sigterm_shuts_everything_down_cleanly(tmp_path):
         assert log.exists() and "node(s) up" in log.read_text()
         assert len(alive(out)) == 4
         time.sleep(3.0)
-        p.send_signal(signal.SIGTERM)
+        if how == "sigterm":
+            p.send_signal(signal.SIGTERM)
+        else:
+            os.killpg(p.pid, signal.SIGINT)
         text, _ = p.communicate(timeout=60)
     finally:
         if p.poll() is None:
