@@ -14,15 +14,17 @@ _counter = itertools.count()
 
 
 def next_domain_id() -> int:
-    """A ROS domain id unlikely to be used by another test running at the same time.
-
-    Each pytest process (xdist worker or not) takes its own block of ids; Fast DDS domains
-    above 101 collide with ephemeral ports, so ids stay in 1..100.
+    """A ROS domain id no other test, run or benchmark on this machine is using: each test process
+    walks its own sequence of ids (xdist workers start apart) and takes the first one no other safemav
+    process holds (safemav.common.domain.reserve; a simulated flight started beside the tests is never
+    joined by one). Fast DDS domains above 101 collide with ephemeral ports, so ids stay in 1..100.
     """
+    from safemav.common.domain import reserved_domain
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
     w = int(worker[2:]) if worker.startswith("gw") and worker[2:].isdigit() else 0
     base = (os.getpid() % 7) * 13 + w * 3
-    return 1 + (base + next(_counter)) % 100
+    start = next(_counter)
+    return reserved_domain(1 + (base + start + k) % 100 for k in range(100))
 
 
 class RosHarness:
@@ -74,6 +76,8 @@ class RosHarness:
         for n in self.nodes:
             n.destroy_node()
         self.context.try_shutdown()
+        from safemav.common.domain import release
+        release(self.domain_id)
 
 
 @pytest.fixture

@@ -11,7 +11,6 @@ decodes afterwards.
 from __future__ import annotations
 
 import os
-import random
 import tempfile
 import threading
 import time
@@ -83,7 +82,8 @@ def bench(name: str = "bridge", quick: bool = False, ground: str = "process") ->
     keys = security.generate(tmp.name)["dir"]
     port = _free_port()
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=random.randint(60, 100))
+    from safemav.common.domain import free_domain
+    rclpy.init(context=ctx, domain_id=free_domain())      # not a domain a flight or another run is on
     bridge = BridgeNode(overrides={"zenoh.keys_dir": keys, "zenoh.listen": f"tls/127.0.0.1:{port}",
                                    "rates.odometry_hz": 1000.0}, context=ctx)
     pub_node = rclpy.create_node("bench_publisher", context=ctx)

@@ -88,6 +88,7 @@ def test_a_run_does_not_take_a_ros_domain_someone_is_on():
     import subprocess
     import sys
     from conftest import next_domain_id
+    from safemav.common.domain import release
     from safemav_tools.scenario import free_domain
     busy = next_domain_id()
     other = 1 + (busy % 100)
@@ -96,9 +97,11 @@ def test_a_run_does_not_take_a_ros_domain_someone_is_on():
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "up"
-        assert free_domain(candidates=[busy, other]) == other
-        assert free_domain(candidates=[busy, other]) == other
+        for _ in range(2):
+            assert free_domain(candidates=[busy, other]) == other
+            release(other)
     finally:
+        release(busy)
         proc.kill()
         proc.wait()
 
@@ -114,3 +117,27 @@ def test_the_link_and_the_emulator_get_distinct_ports_that_are_free():
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.bind(("127.0.0.1", p))
         s.close()
+
+
+def test_a_reserved_domain_is_not_taken_by_another_process():
+    """Domain reservations (safemav.common.domain): a domain another process holds is skipped by the
+    tests' harness and by free_domain, and is free again once that process is gone."""
+    import subprocess as sp
+    import sys as _sys
+
+    from safemav.common.domain import free_domain, release, reserve, reserved_domain
+    holder = sp.Popen([_sys.executable, "-c", "import sys, time\nfrom safemav.common.domain import reserve\n"
+                       "assert reserve(77) and reserve(78)\nprint('held', flush=True)\ntime.sleep(60)"],
+                      stdout=sp.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert not reserve(77)
+        assert reserved_domain([77, 78, 79]) == 79
+        release(79)
+        assert free_domain(candidates=[77, 78, 80], listen_s=0.3) == 80
+        release(80)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert reserve(77)
+    release(77)

@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import random
 import sys
 import threading
 import time
@@ -28,6 +27,8 @@ from pathlib import Path
 import yaml
 
 from safemav.common import params as P
+from safemav.common.domain import free_domain  # noqa: F401  (a run picks a domain nobody is on)
+from safemav.common.domain import reserve as reserve_domain
 
 from . import PARAMS, ROOT
 from .launch import LaunchError, Launcher, load_graph, resolve, resolve_file
@@ -51,36 +52,6 @@ def free_ports(n: int, kind: str = "udp") -> list[int]:
 def free_port(kind: str = "udp") -> int:
     """A port on 127.0.0.1 that is free now (the OS picks it)."""
     return free_ports(1, kind)[0]
-
-
-def free_domain(tries: int = 8, listen_s: float = 3.5, candidates=None) -> int:
-    """A ROS domain id (1..100) on which no other participant is heard now.
-
-    Runs pick their domain at random; a run that shared one with a test or another run once took
-    foreign odometry (and the AABM error went from 7 mm to 7 cm for 2 s).  DDS discovery on
-    localhost takes 0.2 s, or 3.2 s when the first announcements cross (the next periodic one):
-    hence ``listen_s``."""
-    import rclpy
-    pool = list(candidates) if candidates is not None else list(range(1, 101))
-    tried = []
-    for _ in range(min(tries, len(pool))):
-        d = random.choice([x for x in pool if x not in tried])
-        tried.append(d)
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx, domain_id=d)
-        try:
-            node = rclpy.create_node("safemav_domain_probe", context=ctx)
-            end = time.monotonic() + listen_s
-            busy = False
-            while time.monotonic() < end and not busy:
-                time.sleep(0.05)
-                busy = any(n != "safemav_domain_probe" for n in node.get_node_names())
-            node.destroy_node()
-        finally:
-            ctx.try_shutdown()
-        if not busy:
-            return d
-    return tried[-1]
 
 
 def list_scenarios():
@@ -156,6 +127,9 @@ def run_scenario(args) -> int:
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if "ROS_DOMAIN_ID" not in env:
         env["ROS_DOMAIN_ID"] = str(free_domain())       # a run does not hear other runs (nor they it)
+    elif env["ROS_DOMAIN_ID"].strip().isdigit() and not reserve_domain(int(env["ROS_DOMAIN_ID"])):
+        print(f"safemav: warning: ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']} is held by another safemav run, "
+              "benchmark or test on this machine: the two will hear each other", file=sys.stderr)
     env.setdefault("SAFEMAV_BRIDGE_KEYS", str(ROOT / ".cache" / "safemav" / "bridge"))
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
 

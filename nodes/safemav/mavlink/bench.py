@@ -139,8 +139,9 @@ def _run(duration: float, warmup: float, same_process: bool) -> dict:
 
     from .node import MavlinkNode
 
+    from safemav.common.domain import free_domain
     port = _free_port()
-    domain = 90 + (port % 10)
+    domain = free_domain()          # not a domain a flight or another run is on: the node says "disarmed"
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = MavlinkNode(overrides={"url": f"udpin:127.0.0.1:{port}", "output_mode": "motors"}, context=ctx)

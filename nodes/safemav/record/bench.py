@@ -88,7 +88,8 @@ def bench(name: str = "record", quick: bool = False) -> dict:
     import numpy as np
     scales = [2.0, 6.0] if quick else [2.0, 4.0, 6.0, 8.0, 12.0, 16.0]
     duration = 2.0 if quick else 3.0
-    domain = 1 + (os.getpid() * 7) % 97
+    from safemav.common.domain import free_domain
+    domain = free_domain()          # not a domain a flight or another run is on
     steps, best = [], None
     with tempfile.TemporaryDirectory(prefix="safemav-bench-record-") as d:
         for s in scales:
