@@ -84,8 +84,12 @@ def main(argv: list[str]) -> int:
     if argv and argv[0] == "landing":              # landing on the moving target at Table 3.1's speeds
         from . import campaign_landing
         return int(campaign_landing.main(argv) or 0)
-    ap = argparse.ArgumentParser(prog="safemav campaign")
-    ap.add_argument("name", choices=["faults"])
+    ap = argparse.ArgumentParser(prog="safemav campaign", epilog="mpc-vs-nmpc, writing and landing have options "
+                                 "of their own: safemav campaign NAME --help. The options below are faults'.")
+    ap.add_argument("name", choices=["faults", "mpc-vs-nmpc", "writing", "landing"],
+                    help="faults: motor failures x seeds x winds (4.8); mpc-vs-nmpc: the linear MPC against the "
+                         "NMPC at increasing speed (6.2); writing: texts x speeds x sizes (5.9); landing: the "
+                         "moving target at Table 3.1's speeds (3.6)")
     ap.add_argument("--seeds", default="1,2,3")
     ap.add_argument("--motors", default="1,2,3,4,5,6")
     ap.add_argument("--winds", default="none,gusts")
