@@ -2,19 +2,15 @@
 estimation:
   ros__parameters:
     publish_every: 1                       # /odometry at IMU rate (400 Hz)
-    # The filter's noise model is the sensors' (ASSUMED until identified on the vehicle: PixRacer IMU with
-    # vibration, Vicon poses); the simulated sensors of params/vehicles/*.yaml (sim.plant.imu, .mocap) use
-    # the same numbers, and a unit test keeps them equal. With them the filter is consistent on simulated
-    # flights (NEES in the chi2 95 % band, tests/unit/test_estimation_on_sim_flight.py). The schema
-    # defaults (2 mm / 5 mrad poses, 1.5-5x noisier IMU) are pessimistic: the filter then leans on
-    # integrated accelerometer noise, and its velocity error at 0.05-0.5 Hz (2.4 mm/s against 1.6 with
-    # these) went straight into the linear MPC's print error (AABM max 7.3 mm against ~4 mm with these).
-    imu:
-      acc_noise_density: 2.0e-2            # m/s^2/sqrt(Hz)
-      gyro_noise_density: 1.0e-3           # rad/s/sqrt(Hz)
-      acc_bias_rw: 1.0e-3                  # m/s^3/sqrt(Hz)
-      gyro_bias_rw: 2.0e-5                 # rad/s^2/sqrt(Hz)
-      acc_bias_tau_s: 3600.0               # s
+    # Pose noise = the motion-capture system's (ASSUMED until measured in the lab: Vicon, sub-mm); the
+    # simulated mocap of params/vehicles/*.yaml (sim.plant.mocap) uses the same numbers, and a unit test
+    # keeps them equal. The IMU process noise stays at the schema's defaults, inflated over the sensor's
+    # (vibration, unmodelled effects) and never below the simulated IMU's (same test): the filter is
+    # then conservative, never overconfident, on simulated flights (NEES at or below the chi2 band,
+    # tests/unit/test_estimation_on_sim_flight.py).
+    # With the schema's pessimistic 2 mm / 5 mrad poses the filter leaned on integrated accelerometer
+    # noise; its velocity error at 0.05-0.5 Hz (2.4 mm/s; 1.4 with these) went straight into the linear
+    # MPC's print error (coherence 0.97, gain 0.68 s): AABM per-axis max 7.3 mm before.
     pose:
       sigma_r_m: 5.0e-4                    # m, per axis
       sigma_q_rad: 2.0e-3                  # rad, per axis
