@@ -2,9 +2,10 @@
 
 In (from PX4, NED/FRD converted to ENU/FLU here and nowhere else):
 
-* HIGHRES_IMU → ``/imu`` (sensor_msgs/Imu, stamped with the graph clock at receive time; the
-  orientation is the latest fresh ATTITUDE_QUATERNION, else ``orientation_covariance[0] = -1``)
-* ATTITUDE_QUATERNION → ``/fcu/attitude`` (geometry_msgs/QuaternionStamped, q_WB ENU/FLU)
+* HIGHRES_IMU → ``/imu`` (sensor_msgs/Imu, stamped with the FCU's sample time mapped into the graph
+  clock, ``imu_stamp``: see :mod:`safemav.mavlink.clock`; the orientation is the latest fresh
+  ATTITUDE_QUATERNION, else ``orientation_covariance[0] = -1``)
+* ATTITUDE_QUATERNION → ``/fcu/attitude`` (geometry_msgs/QuaternionStamped, q_WB ENU/FLU, stamped as /imu)
 * BATTERY_STATUS (SYS_STATUS when no BATTERY_STATUS) → ``/battery`` (sensor_msgs/BatteryState);
   the filtered voltage feeds the thrust models
 * HEARTBEAT → armed / flight mode / link state in ``/fcu/state`` (FcuState, latched, 2 Hz + on change)
@@ -250,7 +251,9 @@ class MavlinkNode(SafemavNode):
             return
         self._attitude = (q, t_mono)
         m = QuaternionStamped()
-        m.header.stamp = rx_time.to_msg()
+        # stamped like /imu: the FCU's sample time (time_boot_ms, same boot clock as HIGHRES_IMU's
+        # time_usec) mapped into the graph clock, not the time it happened to arrive
+        m.header.stamp = s_to_stamp(self._fcu_clock.stamp(msg.time_boot_ms * 1e-3, rx_time.nanoseconds * 1e-9))
         m.header.frame_id = topics.WORLD_FRAME
         m.quaternion.x, m.quaternion.y, m.quaternion.z, m.quaternion.w = (float(v) for v in q)
         self.pub_att.publish(m)
