@@ -26,9 +26,15 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 from . import params as P
 from . import topics
 
-# Control and sensor streams: reliable, shallow (lockstep simulation relies on no silent drops).
-QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20, reliability=ReliabilityPolicy.RELIABLE,
+# Control and sensor streams: reliable (lockstep simulation relies on no silent drops). A reliable
+# KEEP_LAST writer drops what a starved reader has not acknowledged once its history is full: 100
+# samples are 0.25 s at 400 Hz (20 lost IMU/odometry samples of a recorder starved for 25 ms on an
+# overloaded machine). Callbacks on these topics are cheap (they keep the latest value or integrate).
+QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+# Camera images (361 kB, 20 Hz): a short history, a slow tracker must not work through a backlog.
+QOS_IMAGE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
 # Latched state (mission state, FCU state): late joiners get the last value.
 QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)

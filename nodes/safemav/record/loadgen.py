@@ -57,7 +57,7 @@ GRAPH: dict[str, tuple[str, float]] = {
 
 # QoS depth of the real publishers where it is not QOS_STREAM's (a shallower writer history is the
 # harder case for a reliable KEEP_LAST subscriber that falls behind)
-DEPTH = {T.CLOCK: 10, T.BATTERY: 10, T.DIAGNOSTICS: 50, T.NMPC_PATH: 5}
+DEPTH = {T.CLOCK: 10, T.BATTERY: 10, T.DIAGNOSTICS: 50, T.NMPC_PATH: 5, T.CAMERA_IMAGE: 20}   # images: QOS_IMAGE
 
 # the camera simulation's image (safemav.tracking.render.CameraParams defaults, params/ keep them)
 IMAGE_WIDTH, IMAGE_HEIGHT = 752, 480

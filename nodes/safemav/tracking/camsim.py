@@ -22,7 +22,7 @@ from sensor_msgs.msg import Image
 from safemav.common import quat, topics as T
 from safemav.common.params import param, section
 from safemav.common.rosconv import fill_odometry
-from safemav.common.rosnode import QOS_STREAM, SafemavNode, finite, run_node, s_to_stamp, stamp_to_s
+from safemav.common.rosnode import QOS_IMAGE, QOS_STREAM, SafemavNode, finite, run_node, s_to_stamp, stamp_to_s
 
 from .render import CameraParams, PatternParams, Renderer, RenderParams, camera_pose
 from .vehicle import GroundVehicleParams, vehicle_params
@@ -79,7 +79,7 @@ class CameraSimNode(SafemavNode):
         self.dt = 1.0 / p.camera.rate_hz
         self.next_t = p.phase_s
         self.last = None        # (t, r_WB, q_WB)
-        self.img_pub = self.create_publisher(Image, T.CAMERA_IMAGE, QOS_STREAM)
+        self.img_pub = self.create_publisher(Image, T.CAMERA_IMAGE, QOS_IMAGE)
         self.truth_pub = self.create_publisher(Odometry, GROUND_TRUTH_TARGET, QOS_STREAM)
         self.create_subscription(Odometry, T.GROUND_TRUTH, self._on_truth, QOS_STREAM)
         self._odom = Odometry()

@@ -15,7 +15,7 @@ from safemav_interfaces.msg import TargetState
 from sensor_msgs.msg import Image
 
 from safemav.common import quat, topics as T
-from safemav.common.rosnode import QOS_STREAM, SafemavNode, finite, run_node, s_to_stamp, stamp_to_s
+from safemav.common.rosnode import QOS_IMAGE, QOS_STREAM, SafemavNode, finite, run_node, s_to_stamp, stamp_to_s
 
 from .core import TargetTracker, TrackerParams
 from .render import camera_pose
@@ -59,7 +59,7 @@ class TrackerNode(SafemavNode):
         self.pending: deque = deque()                  # (t, image) newer than the newest odometry
         self.pub = self.create_publisher(TargetState, T.TARGET, QOS_STREAM)
         self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
-        self.create_subscription(Image, T.CAMERA_IMAGE, self._on_image, QOS_STREAM)
+        self.create_subscription(Image, T.CAMERA_IMAGE, self._on_image, QOS_IMAGE)
 
     def _on_odom(self, m: Odometry) -> None:
         p, q = m.pose.pose.position, m.pose.pose.orientation
