@@ -27,7 +27,14 @@ def reserve(domain: int) -> bool:
     """Take domain ``domain`` for this process; False if another safemav process holds it."""
     if domain in _held:
         return True
-    fd = os.open(os.path.join(_lock_dir(), f"{int(domain)}.lock"), os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        path = os.path.join(_lock_dir(), f"{int(domain)}.lock")
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        except PermissionError:             # another user's lock file: a read-only descriptor locks too
+            fd = os.open(path, os.O_RDONLY)
+    except OSError:                         # no shared lock directory here: nothing to coordinate with
+        return True
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
