@@ -323,3 +323,25 @@ def test_short_reference_is_held_after_its_last_sample(mpc_aabm):
     m.reset()
     b = m.solve(level_state(), MpcReference(full))
     assert a.ok and np.allclose(a.u_N, b.u_N)
+
+
+def test_warm_start_from_the_shifted_active_set_gives_the_same_optimum_in_fewer_iterations():
+    """The axis QPs start from the previous tick's optimal active set one stage on (qp.shift_active /
+    hot_start): over the benchmark's steps and print path the solutions equal the cold starts' and
+    the active-set iterations drop where constraints stay active over several ticks."""
+    from safemav.mpc import bench as B
+    from safemav.mpc import closedloop as CL
+    pos, dur = B._scenario(quick=True)
+    runs = {}
+    for warm in (False, True):
+        mpc = LinearMpc(build(MpcParams, {"warm_start": (warm, "test")}))
+        xs = []
+        log = CL.run(mpc, pos, dur, seed=7, qp_hook=lambda m: xs.append(
+            np.concatenate([m._buf.work[2][j, :a.n] for j, a in enumerate(m.axes)])))
+        assert (log.qp_status == 0).all()
+        runs[warm] = (np.array(xs), log.iterations)
+    (x_cold, it_cold), (x_warm, it_warm) = runs[False], runs[True]
+    assert np.abs(x_cold - x_warm).max() < 1e-7
+    assert it_cold.sum() > 500                              # the scenario does activate constraints
+    assert it_warm.sum() < 0.6 * it_cold.sum(), (it_warm.sum(), it_cold.sum())
+    assert (it_warm > 50).sum() < (it_cold > 50).sum()

@@ -101,6 +101,9 @@ def bench(name: str = "lmpc", quick: bool = False) -> dict:
 
     pos, dur = _scenario(quick)
     lg = cl.run(mpc, pos, dur, seed=7, qp_hook=hook)
+    # the same closed loop with every QP started cold (no warm start from the previous active set)
+    cold_p = build(MpcParams, dict(VARIANTS[name], warm_start=(False, "bench")))
+    lg_cold = cl.run(LinearMpc(cold_p), pos, dur, seed=7)
     axes = mpc.axes
     # our solver on the recorded QPs: one numba call solving the three axis QPs exactly as the
     # kernel does (start at the slack-bound set, Goldfarb-Idnani iterations)
@@ -171,7 +174,7 @@ def bench(name: str = "lmpc", quick: bool = False) -> dict:
         # the controller tick: LinearMpc.solve() wall time in the closed loop
         "median_ms": s_loop["median_ms"], "p99_ms": s_loop["p99_ms"], "max_ms": s_loop["max_ms"],
         "solve_cpu": s_loop_cpu,
-        # QP only, same recorded QPs, interleaved
+        # QP only, same recorded QPs, interleaved (ours: cold start, as daqp's)
         "qp_ours": s_ours, "qp_ours_cpu": _stats(c_ours),
         "daqp_model_mono": s_model, "daqp_model_mono_cpu": _stats(c_model),
         "daqp_model_mono_internal_median_ms": float(np.median(internal_model) * 1e3),
@@ -181,6 +184,11 @@ def bench(name: str = "lmpc", quick: bool = False) -> dict:
         "ratio_median_daqp_cold_over_ours": s_mono["median_ms"] / s_ours["median_ms"],
         "ratio_p99_daqp_cold_over_ours": s_mono["p99_ms"] / s_ours["p99_ms"],
         "ratio_p99_cpu_daqp_model_over_ours": _stats(c_model)["p99_ms"] / _stats(c_ours)["p99_ms"],
+        "warm_start": bool(p.warm_start),
+        "cold_start_closed_loop": dict(_stats(lg_cold.solve_ms / 1e3), iterations_total=int(lg_cold.iterations.sum()),
+                                       ticks_over_50_iterations=int((lg_cold.iterations > 50).sum())),
+        "iterations_total": int(lg.iterations.sum()), "ticks_over_50_iterations": int((lg.iterations > 50).sum()),
+        "ratio_p99_cold_over_warm": _stats(lg_cold.solve_ms / 1e3)["p99_ms"] / s_loop["p99_ms"],
         "max_abs_diff_vs_daqp": worst_diff, "failures": n_fail,
         "iterations_median": float(np.median(lg.iterations)), "iterations_max": int(lg.iterations.max()),
         "qp_nonoptimal_ticks": int(np.sum(lg.qp_status != 0)),

@@ -179,6 +179,7 @@ class _Buffers:
         self.q_cmd = np.zeros(4)
         self.info = np.zeros(12)
         self.qstat = np.zeros(3, dtype=np.int64)
+        self.qprev = np.zeros(3, dtype=np.int64)     # size of each axis' last optimal active set (warm start)
 
 
 class LinearMpc:
@@ -217,6 +218,7 @@ class LinearMpc:
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
+        self._buf.qprev[:] = 0                    # the next solve starts cold
         self.u_prev = np.zeros(3)
         self.u_I = np.zeros(3)
         self.last_stamp = None
@@ -297,7 +299,8 @@ class LinearMpc:
         _kernel.mpc_tick(self._coef, self.p.n_att, self.p.dt_s, r_WB, v_WB, q_WB,
                          w_B if has_w else self._zero3, has_w, r_ref, v_ref, a_ref, yaw0,
                          self.u_prev, self.u_I, self._integ, *self._const, self.p.max_iterations,
-                         *b.work, b.U, b.X, b.r_pred, b.q_cmd, b.info, b.qstat)
+                         *b.work, b.U, b.X, b.r_pred, b.q_cmd, b.info, b.qstat, b.qprev,
+                         self.p.warm_start and self.p.envelope.slack_mode == "stage")
         return b.info
 
     def _solve(self, state: MpcState, ref: MpcReference) -> MpcOutput:

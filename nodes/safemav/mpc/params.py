@@ -113,6 +113,8 @@ class MpcParams:
     yaw_rate_gain: float = param(1.5, lo=0, hi=20, unit="1/s", assumed=True,
                                  doc="yaw_rate_cmd = yaw_rate_ref + gain * wrap(yaw_ref - yaw)")
     max_iterations: int = param(400, lo=10, hi=100000, doc="active-set iteration cap per axis QP")
+    warm_start: bool = param(True, doc="start each axis QP from the previous tick's optimal active set, one "
+                                       "stage on (same optimum; fewer iterations while constraints are active)")
 
     def validate(self):
         if self.envelope.tilt_soft_max_deg > self.envelope.tilt_cmd_max_deg + 30.0:

@@ -243,6 +243,126 @@ def gi_solve_dense(H, g, C, b, max_iter=1000):
 
 
 @njit(cache=True)
+def _eq_solution(J, R, q, active, g, b, x, u, y):
+    """x, u of min 1/2 x'Hx + g'x s.t. C_A x = b_A on the q rows ``active`` factorised in (J, R)
+    (J'N = [R; 0], J stored transposed): with x = J y, R' y1 = b_A, y2 = -J2' g; R u = y1 + J1' g."""
+    n = J.shape[0]
+    for i in range(q):                      # R' y1 = b_A (R upper triangular)
+        acc = b[active[i]]
+        for k in range(i):
+            acc -= R[k, i] * y[k]
+        y[i] = acc / R[i, i]
+    for k in range(n):
+        x[k] = 0.0
+    for i in range(n):
+        jg = 0.0
+        for k in range(n):
+            jg += J[i, k] * g[k]
+        if i < q:
+            coef = y[i]
+            y[n + i] = y[i] + jg            # right-hand side of R u
+        else:
+            coef = -jg
+        for k in range(n):
+            x[k] += coef * J[i, k]
+    for i in range(q - 1, -1, -1):          # R u = y1 + J1' g
+        acc = y[n + i]
+        for k in range(i + 1, q):
+            acc -= R[i, k] * u[k]
+        u[i] = acc / R[i, i]
+
+
+@njit(cache=True)
+def shift_active(prev, nprev, N, ns, m, out):
+    """The previous tick's active rows moved one stage earlier (the horizon advanced by dt): stage k's
+    rows become stage k-1's, stage 0's are gone, the new last stage starts with its slack bounds.
+    Row layout of :func:`safemav.mpc.model.build_axis` (slack_mode "stage"). Returns the count."""
+    fsr = m - ns
+    nsoft = ns // N
+    c = 0
+    for t in range(nprev):
+        r = prev[t]
+        if r < N:
+            if r >= 1:
+                out[c] = r - 1
+                c += 1
+        elif r < 2 * N:
+            if r - N >= 1:
+                out[c] = r - 1
+                c += 1
+        elif r < fsr:
+            off = r - 2 * N
+            pair = off // 2
+            k = pair % N
+            if k >= 1:
+                out[c] = r - 2
+                c += 1
+        else:
+            k = (r - fsr) % N
+            if k >= 1:
+                out[c] = r - 1
+                c += 1
+    for j in range(nsoft):                  # the new last stage: its slacks start at 0 (bound active)
+        out[c] = fsr + j * N + N - 1
+        c += 1
+    return c
+
+
+@njit(cache=True)
+def hot_start(J, R, ns, active, u, x, g, b, Cp, Ci, Cv, prev, nprev, y, d):
+    """Warm start of the dual active-set method from a guess of the optimal active set ``prev[:nprev]``
+    (the previous tick's, shifted: :func:`shift_active`).
+
+    On entry (J, R) factorise the ns slack bounds active[:ns] (the cold start).  The slack bounds not in
+    ``prev`` are dropped, the other rows of ``prev`` added, then x and u are the equality-constrained
+    minimiser and multipliers on that set; rows with a negative multiplier are dropped (most negative
+    first) until u >= 0.  The result is a valid start for :func:`gi_iterate` (x the minimiser on the
+    active set, u >= 0), which then finishes as from a cold start: the same optimum, fewer iterations
+    when the guess is close.  y: (2n), d: (n) scratch.  Returns q."""
+    n = J.shape[0]
+    q = ns
+    k = 0
+    while k < q:                            # drop the slack bounds the guess leaves inactive
+        keep = False
+        for t in range(nprev):
+            if prev[t] == active[k]:
+                keep = True
+                break
+        if keep:
+            k += 1
+        else:
+            q = _drop_constraint(J, R, active, u, q, k)
+    for t in range(nprev):                  # add the other rows of the guess
+        p = prev[t]
+        there = False
+        for i in range(q):
+            if active[i] == p:
+                there = True
+                break
+        if there or q >= n:
+            continue
+        for i in range(n):
+            acc = 0.0
+            for c in range(Cp[p], Cp[p + 1]):
+                acc += J[i, Ci[c]] * Cv[c]
+            d[i] = acc
+        if _add_constraint(J, R, d, q):
+            active[q] = p
+            q += 1
+    while True:
+        _eq_solution(J, R, q, active, g, b, x, u, y)
+        kmin = -1
+        umin = -1e-12
+        for i in range(q):
+            if u[i] < umin:
+                umin = u[i]
+                kmin = i
+        if kmin < 0:
+            return q
+        q = _drop_constraint(J, R, active, u, q, kmin)
+
+
+@njit(cache=True)
 def axis_qp_vectors(Fx, FxrT, r, rd, N, slack_lambda, b0, Bx, lo, hi, uI, x0, Xr, Ur, u_prev, g, b):
     """g and b of one axis QP (see :class:`safemav.mpc.model.AxisQp`)."""
     na = x0.shape[0]
@@ -270,12 +390,26 @@ def axis_qp_vectors(Fx, FxrT, r, rd, N, slack_lambda, b0, Bx, lo, hi, uI, x0, Xr
 
 @njit(cache=True)
 def axis_solve(Hu_inv, J1, R1, init_rows, Cp, Ci, Cv, Fx, FxrT, r, rd, N, slack_lambda, b0, Bx, lo,
-               hi, uI, x0, Xr, Ur, u_prev, max_iter, g, b, x, active, u, J, R, work):
+               hi, uI, x0, Xr, Ur, u_prev, max_iter, g, b, x, active, u, J, R, work, nprev):
     """One axis QP.  Starts at the minimiser with every slack at 0 (the slack bounds active,
-    multipliers = lambda, factorisation J1, R1 precomputed), then iterates."""
+    multipliers = lambda, factorisation J1, R1 precomputed), then iterates.  With ``nprev`` > 0,
+    active[:nprev] on entry is the previous tick's optimal active set: the start is first moved to it,
+    shifted by one stage (:func:`hot_start`), unless that is the cold start's set anyway."""
     axis_qp_vectors(Fx, FxrT, r, rd, N, slack_lambda, b0, Bx, lo, hi, uI, x0, Xr, Ur, u_prev, g, b)
     n = J1.shape[0]
     ns = slack_lambda.shape[0]
+    m = b.shape[0]
+    guess = np.empty(max(nprev, 0) + ns, dtype=np.int64)
+    ng = 0
+    if nprev > 0:
+        ng = shift_active(active, nprev, N, ns, m, guess)
+        cold = ng == ns
+        for t in range(ng):
+            if guess[t] < m - ns:
+                cold = False
+                break
+        if cold:                            # only slack bounds, all of them: the cold start
+            ng = 0
     for i in range(n):
         for j in range(n):
             J[i, j] = J1[i, j]
@@ -291,7 +425,10 @@ def axis_solve(Hu_inv, J1, R1, init_rows, Cp, Ci, Cv, Fx, FxrT, r, rd, N, slack_
         x[N + i] = 0.0
         active[i] = init_rows[i]
         u[i] = slack_lambda[i]
-    return gi_iterate(J, R, ns, Cp, Ci, Cv, b, max_iter, x, active, u, work)
+    q = ns
+    if ng > 0:
+        q = hot_start(J, R, ns, active, u, x, g, b, Cp, Ci, Cv, guess, ng, work[:2 * n], work[2 * n:3 * n])
+    return gi_iterate(J, R, q, Cp, Ci, Cv, b, max_iter, x, active, u, work)
 
 
 # ============================================================================ one MPC tick
@@ -352,7 +489,7 @@ def mpc_tick(coef, n_att, dt, r_WB, v_WB, q_WB, w_B, has_w, r_ref, v_ref, a_ref,
              u_prev, uI, integ, Hinvs, J1s, R1s, inits, Cps, Cis, Cvs, Fxs, FxrTs, rs, rds, lams, b0s, Bxs, los, his,
              Phis, Gams, dims, max_iter,
              gs, bs, xs, acts, us, Js, Rs, works, refbuf, x0s, Xrs, Urs,
-             U, X, r_pred, q_cmd, info, qstat):
+             U, X, r_pred, q_cmd, info, qstat, qprev, hot):
     """Returns nothing; fills U (N,3) QP inputs, X (N+1,nx), r_pred (N+1,3), q_cmd (4),
     info = [roll, pitch, yaw, slack_max, iterations, t_W_z, roll_cmd, pitch_cmd, yaw_cmd_out,
     state_bad, ref_bad, near_gimbal_lock] and qstat (3) per-axis solver status.
@@ -489,13 +626,15 @@ def mpc_tick(coef, n_att, dt, r_WB, v_WB, q_WB, w_B, has_w, r_ref, v_ref, a_ref,
         na = dims[j, 2]
         ns = dims[j, 3]
         ni = dims[j, 4]
+        nprev = qprev[j] if hot else 0
         st, q, it = axis_solve(Hinvs[j, :N, :N], J1s[j, :n, :n], R1s[j, :n, :n], inits[j, :ni],
                                Cps[j, :m + 1], Cis[j], Cvs[j], Fxs[j, :N, :na], FxrTs[j, :N, :N * na], rs[j], rds[j],
                                N, lams[j, :ns], b0s[j, :m], Bxs[j, :m, :na], los[j], his[j], uI[j],
                                x0s[j, :na], Xrs[j, :N * na], Urs[j, :N], u_prev[j], max_iter,
                                gs[j, :n], bs[j, :m], xs[j, :n], acts[j, :n], us[j, :n],
-                               Js[j, :n, :n], Rs[j, :n, :n], works[j, :4 * n + m])
+                               Js[j, :n, :n], Rs[j, :n, :n], works[j, :4 * n + m], nprev)
         qstat[j] = st
+        qprev[j] = q if st == OPTIMAL else 0       # the next tick starts from this optimum
         iters += it
         for k in range(N):
             U[k, j] = xs[j, k]
