@@ -47,6 +47,10 @@ def test_landing_mission_life_cycle_horizon_loss_and_disarm():
     m.set_target(estimate_from_msg(True, t, [8.0, 1.0, 1.0], v_T, [0, 0, 0, 1], 0.0, 16))
     out = m.update(t, _view([8.0, 1.0, 5.2], v_T))          # within the thresholds at once: through Follow
     assert out.state == "LandP1" and out.previous == "Follow" and "thresholds" in out.reason
+    # both transitions of the tick are handed out, in order (the node publishes one message each)
+    assert [(a, b, moved) for a, b, _, moved in out.transitions] == [("Waypoint", "Follow", True),
+                                                                     ("Follow", "LandP1", True)]
+    assert m.update(t + 0.01, _view([8.03, 1.01, 5.2], v_T)).transitions == []
     out = m.update(t + 0.02, _view([8.06, 1.02, 5.2], v_T))
     assert out.state == "LandP1"
     assert np.all(np.diff(out.reference.r[:, 2]) <= 1e-12) and out.reference.r[-1, 2] < out.reference.r[0, 2]

@@ -171,6 +171,11 @@ class MissionOutput:
     reference: Reference | None
     request_arm: bool | None = None     # True: arm+offboard wanted; False: disarm wanted; None: nothing
     changed: bool = False
+    # every (previous, state, reason, is_transition) since the last output, in order (is_transition False:
+    # the state stayed, its reason changed, e.g. a goto while holding): a tick (or a command before it)
+    # may pass through several states, e.g. TakeOff -> Waypoint -> Follow when the target is seen as
+    # the take-off height is reached; each is published, none is lost
+    transitions: list = field(default_factory=list)
 
 
 class Mission:
@@ -191,6 +196,7 @@ class Mission:
         self._changed = False
         self._arm_request = None
         self._paused = None     # (trajectory, t, arrivals) of a mission interrupted by "hold" (for "resume")
+        self._pending: list = []  # transitions not yet handed out (MissionOutput.transitions)
 
     # ------------------------------------------------------------------ transitions
     def _go(self, t: float, state: str, reason: str, note: bool = False) -> None:
@@ -199,9 +205,16 @@ class Mission:
         if state == self.state:
             if note and reason != self.reason:
                 self.reason, self._changed = reason, True
+                self._pending.append((self.previous, self.state, reason, False))   # a note, no transition
             return
         self.previous, self.state, self.reason, self.t_state = self.state, state, reason, t
         self._changed = True
+        self._pending.append((self.previous, self.state, self.reason, True))
+
+    def take_transitions(self) -> list:
+        """The transitions since the last call, in order (for MissionOutput.transitions)."""
+        out, self._pending = self._pending, []
+        return out
 
     def command(self, t: float, mode: str, goal=None, view: VehicleView | None = None) -> tuple[bool, str]:
         """Operator command (start, hold, resume, land, abort, goto). Returns (accepted, message)."""
@@ -342,7 +355,7 @@ class Mission:
             self.traj = Trajectory.hold(t, view.r_WB, view.yaw)
         ref = self._sample(t)
         return MissionOutput(self.state, self.previous, self.reason, t - self.t_state, self.wp_index,
-                             len(self.arrivals), ref, self._arm_request, self._changed)
+                             len(self.arrivals), ref, self._arm_request, self._changed, self.take_transitions())
 
     def _hold_point(self, t):
         r, _, _, yaw, _ = self.traj.sample(t)

@@ -76,7 +76,8 @@ class LandingFlight(Mission):
             self._go(t, IDLE, f"vehicle disarmed in {prev}")
             self._started = False
             self.traj = Trajectory.hold(t, view.r_WB, view.yaw)
-            return MissionOutput(self.state, self.previous, self.reason, 0.0, 0, 0, self._sample(t), None, True)
+            return MissionOutput(self.state, self.previous, self.reason, 0.0, 0, 0, self._sample(t), None, True,
+                                 self.take_transitions())
         mode, ref = self.core.update(t, MavState(True, np.asarray(view.r_WB, float), np.asarray(view.v_WB, float)),
                                      self.target)
         # every transition of this tick (the core may pass through Follow into LandP1 at once)
@@ -102,7 +103,7 @@ class LandingFlight(Mission):
                 z_lo = float(ref.r_W[2]) - self.lp.descend_floor_m
             out_ref = self._horizon(t, ref.r_W, ref.v_W, ref.yaw_rad, z_lo, z_hi)
         return MissionOutput(self.state, self.previous, self.reason, t - self.t_state, 0, 0, out_ref, want,
-                             self._changed)
+                             self._changed, self.take_transitions())
 
     def _horizon(self, t, r, v, yaw, z_lo, z_hi) -> Reference:
         p = self.p

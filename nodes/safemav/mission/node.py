@@ -141,15 +141,22 @@ class MissionNode(SafemavNode):
         if out.reference is not None:
             self.ref_pub.publish(reference_msg(out.reference, self.get_clock().now().to_msg()))
         self._n += 1
-        if out.changed or self._n % max(1, int(self.p.rate_hz / 2)) == 0:
+        # one message per transition (a tick may pass through several states), else the state at 2 Hz
+        steps = out.transitions or ([(out.previous, out.state, out.reason, out.changed)]
+                                    if out.changed or self._n % max(1, int(self.p.rate_hz / 2)) == 0 else [])
+        for i, (prev, state, reason, _) in enumerate(steps):
             m = MissionState()
             m.header.stamp = self.get_clock().now().to_msg()
-            m.mission, m.state, m.previous_state, m.reason = self.p.mission, out.state, out.previous, out.reason
-            m.time_in_state_s, m.waypoint_index, m.waypoint_count = out.time_in_state_s, out.waypoint_index, out.waypoint_count
+            m.mission, m.state, m.previous_state, m.reason = self.p.mission, state, prev, reason
+            last = i == len(steps) - 1
+            m.time_in_state_s = out.time_in_state_s if last else 0.0
+            m.waypoint_index, m.waypoint_count = out.waypoint_index, out.waypoint_count
             m.armed = bool(self.fcu.armed)
             self.state_pub.publish(m)
-        if out.changed:
-            self.diag.event(0, f"{out.previous} -> {out.state}: {out.reason}")
+        moves = [(a, b, r) for a, b, r, moved in out.transitions if moved]
+        if out.changed or out.transitions:
+            for prev, state, reason in moves if out.transitions else [(out.previous, out.state, out.reason)]:
+                self.diag.event(0, f"{prev} -> {state}: {reason}")
         elif out.reason != self._last_reason and out.reason.startswith("pre-flight") and t - self._t_refusal >= 5.0:
             self.diag.event(1, f"refusing to arm: {out.reason}")      # retried every tick: said every 5 s at most
             self._t_refusal = t
