@@ -10,9 +10,11 @@ from sensor_msgs.msg import Imu
 
 from safemav.common import quat
 from safemav.common import topics as T
-from safemav.common.rosnode import QOS_STREAM, s_to_stamp, stamp_to_s
+from safemav.common.rosnode import QOS_STREAM, stamp_to_s
 from safemav.estimation.node import EstimationNode
 from safemav.estimation.simdata import make_flight
+
+from nodetest_support import count_core_calls, feed_flight
 
 T0 = 100.0
 
@@ -20,17 +22,7 @@ T0 = 100.0
 def test_odometry_rate_stamps_frames_and_covariance_against_truth(ros):
     flight = make_flight(4.0, seed=5)
     est = ros.add(EstimationNode(context=ros.context))
-    n_calls = {"imu": 0, "pose": 0}
-    prop, upd = est.core.propagate, est.core.update_pose
-
-    def propagate(*a, **k):
-        n_calls["imu"] += 1
-        return prop(*a, **k)
-
-    def update_pose(*a, **k):
-        n_calls["pose"] += 1
-        return upd(*a, **k)
-    est.core.propagate, est.core.update_pose = propagate, update_pose
+    n_calls = count_core_calls(est)
     feeder = ros.node("sensors")
     imu_pub = feeder.create_publisher(Imu, T.IMU, QOS_STREAM)
     pose_pub = feeder.create_publisher(PoseStamped, T.MOCAP_POSE, QOS_STREAM)
@@ -40,26 +32,7 @@ def test_odometry_rate_stamps_frames_and_covariance_against_truth(ros):
     assert ros.spin_until(lambda: imu_pub.get_subscription_count() >= 1 and pose_pub.get_subscription_count() >= 1
                           and est.count_publishers(T.ODOMETRY) >= 1 and probe.count_publishers(T.ODOMETRY) >= 1, 15)
     ros.spin_for(0.3)
-    for kind, i in flight.events():
-        if kind == 0:
-            m = Imu()
-            m.header.stamp = s_to_stamp(T0 + flight.t_imu[i])
-            m.header.frame_id = T.IMU_FRAME
-            (m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z) = map(float, flight.acc[i])
-            (m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z) = map(float, flight.gyro[i])
-            want = n_calls["imu"] + 1
-            imu_pub.publish(m)
-            assert ros.spin_until(lambda: n_calls["imu"] >= want, 5)
-        else:
-            m = PoseStamped()
-            m.header.stamp = s_to_stamp(T0 + flight.t_pose[i])
-            m.header.frame_id = T.WORLD_FRAME
-            (m.pose.position.x, m.pose.position.y, m.pose.position.z) = map(float, flight.r_WV[i])
-            (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
-             m.pose.orientation.w) = map(float, flight.q_WV[i])
-            want = n_calls["pose"] + 1
-            pose_pub.publish(m)
-            assert ros.spin_until(lambda: n_calls["pose"] >= want, 5)
+    feed_flight(ros, flight, imu_pub, pose_pub, n_calls, T0)
     ros.spin_until(lambda: len(out) >= 0.9 * len(flight.t_imu), 10)
     ros.spin_for(0.3)
 

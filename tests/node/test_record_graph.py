@@ -1,7 +1,6 @@
 """Recorder as a separate process: no loss at twice the graph's nominal rates; SIGKILL + recover."""
 from __future__ import annotations
 
-import array
 import os
 import signal
 import subprocess
@@ -14,6 +13,8 @@ from safemav.common import topics as T
 from safemav.record import loadgen
 from safemav.record.bag import recover
 
+from nodetest_support import same_message
+
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -22,27 +23,6 @@ def published(topic: str, k: int):
     from rclpy.serialization import deserialize_message, serialize_message
     m = loadgen.make_message(topic, k)
     return deserialize_message(serialize_message(m), type(m))
-
-
-def _same(ref, other, path="msg"):
-    """Field-by-field equality of an rclpy message with a decoded one (mcap_ros2 / rosbags)."""
-    if hasattr(ref, "get_fields_and_field_types"):
-        for f in ref.get_fields_and_field_types():
-            _same(getattr(ref, f), getattr(other, f), f"{path}.{f}")
-        return
-    if isinstance(ref, bytes) and len(ref) == 1 and isinstance(other, int):  # octet: bytes in rclpy
-        assert ref[0] == other, f"{path}: {ref!r} != {other!r}"
-        return
-    if isinstance(ref, array.array) and ref.typecode == "B":  # uint8[] (image pixels): as a whole
-        assert bytes(ref) == bytes(other), f"{path}: the {len(ref)} bytes differ"
-        return
-    if isinstance(ref, (str, bool, int, float)):
-        assert ref == other, f"{path}: {ref!r} != {other!r}"
-        return
-    a, b = list(ref), list(other)
-    assert len(a) == len(b), f"{path}: length {len(a)} != {len(b)}"
-    for i, (x, y) in enumerate(zip(a, b)):
-        _same(x, y, f"{path}[{i}]")
 
 
 def _start_recorder(tmp_path: Path, domain: int, extra: list[str] = ()) -> tuple[subprocess.Popen, Path]:
@@ -119,7 +99,7 @@ def test_no_loss_at_twice_the_nominal_rates(ros, tmp_path):
     # test_record_node compares every message of every type with two independent readers)
     for topic, msgs in got.items():
         for k in range(len(topic) % 4, len(msgs), 4):
-            _same(published(topic, k), msgs[k], f"{topic}[{k}]")
+            same_message(published(topic, k), msgs[k], f"{topic}[{k}]")
 
 
 def test_sigkill_leaves_a_recoverable_file(ros, tmp_path):
@@ -160,7 +140,7 @@ def test_sigkill_leaves_a_recoverable_file(ros, tmp_path):
     for topic, msgs in got.items():  # what was recovered is a gap-free prefix of what was published
         assert len(msgs) <= at_kill[topic]
         for k in (0, len(msgs) // 2, len(msgs) - 1):
-            _same(published(topic, k), msgs[k], f"{topic}[{k}]")
+            same_message(published(topic, k), msgs[k], f"{topic}[{k}]")
     # and independent readers accept the rebuilt file
     from rosbags.highlevel import AnyReader
     with AnyReader([res.output]) as r:

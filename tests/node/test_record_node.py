@@ -1,7 +1,6 @@
 """Recorder node in-process: what independent readers get back is what was published; replay."""
 from __future__ import annotations
 
-import array
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
@@ -11,31 +10,13 @@ from safemav.record import loadgen
 from safemav.record.node import RecorderNode, message_class
 from safemav.record.replay import replay
 
+from nodetest_support import same_message
+
 N_PER_TOPIC = 25
 
 
 def _wire(m):
     return deserialize_message(serialize_message(m), type(m))
-
-
-def _same(ref, other, path="msg"):
-    if hasattr(ref, "get_fields_and_field_types"):
-        for f in ref.get_fields_and_field_types():
-            _same(getattr(ref, f), getattr(other, f), f"{path}.{f}")
-        return
-    if isinstance(ref, bytes) and len(ref) == 1 and isinstance(other, int):  # octet: bytes in rclpy
-        assert ref[0] == other, f"{path}: {ref!r} != {other!r}"
-        return
-    if isinstance(ref, array.array) and ref.typecode == "B":  # uint8[] (image pixels): as a whole
-        assert bytes(ref) == bytes(other), f"{path}: the {len(ref)} bytes differ"
-        return
-    if isinstance(ref, (str, bool, int, float)):
-        assert ref == other, f"{path}: {ref!r} != {other!r}"
-        return
-    a, b = list(ref), list(other)
-    assert len(a) == len(b), f"{path}: length {len(a)} != {len(b)}"
-    for i, (x, y) in enumerate(zip(a, b)):
-        _same(x, y, f"{path}[{i}]")
 
 
 def _from_loadgen(topic: str, dec) -> bool:
@@ -92,7 +73,7 @@ def test_recording_read_back_with_rosbags_and_mcap(ros, tmp_path):
     for topic, msgs in sent.items():
         assert len(got.get(topic, [])) == len(msgs), topic
         for a, b in zip(msgs, got[topic]):
-            _same(a, b, topic)
+            same_message(a, b, topic)
     # independent reader 2: mcap + mcap_ros2; publish_time = header stamp, log_time = receive time
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -108,7 +89,7 @@ def test_recording_read_back_with_rosbags_and_mcap(ros, tmp_path):
     for topic, msgs in sent.items():
         assert len(got2[topic]) == len(msgs)
         for a, (raw, dec) in zip(msgs, got2[topic]):
-            _same(a, dec, topic)
+            same_message(a, dec, topic)
             if hasattr(a, "header"):
                 st = a.header.stamp
                 assert raw.publish_time == st.sec * 10**9 + st.nanosec
@@ -170,7 +151,7 @@ def test_replay_lockstep_reproduces_the_recording(ros, tmp_path):
     for t in topics:
         assert len(got[t]) == len(sent[t])
         for a, b in zip(sent[t], got[t]):
-            _same(a, b, t)
+            same_message(a, b, t)
     # messages went out in log-time order and /clock followed them monotonically
     assert all(b[1] >= a[1] for a, b in zip(order, order[1:]))
     assert ros.spin_until(lambda: clocks and clocks[-1] == order[-1][1], 5)

@@ -7,30 +7,16 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu
 
 from safemav.common import topics as T
-from safemav.common.rosnode import QOS_STREAM, s_to_stamp
+from safemav.common.rosnode import QOS_STREAM
 from safemav.estimation.node import EstimationNode
 from safemav.estimation.simdata import make_flight
 from safemav.record.node import RecorderNode
 from safemav.record.replay import replay
 from safemav.record.series import load_series
 
+from nodetest_support import count_core_calls, feed_flight
+
 T0 = 100.0  # stamps start here (a zero stamp means "unset")
-
-
-def _count_calls(node) -> dict:
-    """Count the core calls the node makes (to step in lockstep without sleeping)."""
-    n = {"imu": 0, "pose": 0}
-    prop, upd = node.core.propagate, node.core.update_pose
-
-    def propagate(*a, **k):
-        n["imu"] += 1
-        return prop(*a, **k)
-
-    def update_pose(*a, **k):
-        n["pose"] += 1
-        return upd(*a, **k)
-    node.core.propagate, node.core.update_pose = propagate, update_pose
-    return n
 
 
 def _drop(ros, node):
@@ -47,7 +33,7 @@ def test_replayed_flight_reproduces_the_estimator_output(ros, tmp_path):
     path = tmp_path / "flight.mcap"
     # --- the "flight": sensors -> estimator A, everything recorded
     est = ros.add(EstimationNode(context=ros.context))
-    calls = _count_calls(est)
+    calls = count_core_calls(est)
     rec = ros.add(RecorderNode(overrides={"path": str(path), "topics": f"{T.IMU} {T.MOCAP_POSE} {T.ODOMETRY}",
                                           "discovery_period_s": 0.1}, context=ros.context))
     feeder = ros.node("sensors")
@@ -59,26 +45,7 @@ def test_replayed_flight_reproduces_the_estimator_output(ros, tmp_path):
     assert ros.spin_until(lambda: imu_pub.get_subscription_count() >= 2 and pose_pub.get_subscription_count() >= 2
                           and {T.IMU, T.MOCAP_POSE, T.ODOMETRY} <= set(rec.subs), 15)
     ros.spin_for(0.3)
-    for kind, i in flight.events():
-        if kind == 0:
-            m = Imu()
-            m.header.stamp = s_to_stamp(T0 + flight.t_imu[i])
-            m.header.frame_id = T.IMU_FRAME
-            (m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z) = map(float, flight.acc[i])
-            (m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z) = map(float, flight.gyro[i])
-            want = calls["imu"] + 1
-            imu_pub.publish(m)
-            assert ros.spin_until(lambda: calls["imu"] >= want, 5)
-        else:
-            m = PoseStamped()
-            m.header.stamp = s_to_stamp(T0 + flight.t_pose[i])
-            m.header.frame_id = T.WORLD_FRAME
-            (m.pose.position.x, m.pose.position.y, m.pose.position.z) = map(float, flight.r_WV[i])
-            (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
-             m.pose.orientation.w) = map(float, flight.q_WV[i])
-            want = calls["pose"] + 1
-            pose_pub.publish(m)
-            assert ros.spin_until(lambda: calls["pose"] >= want, 5)
+    feed_flight(ros, flight, imu_pub, pose_pub, calls, T0)
     n_live = est.n_imu
     assert ros.spin_until(lambda: rec.counts().get(T.ODOMETRY, 0) >= len(live) > 100 and
                           rec.counts().get(T.IMU, 0) == len(flight.t_imu) and
@@ -90,7 +57,7 @@ def test_replayed_flight_reproduces_the_estimator_output(ros, tmp_path):
 
     # --- the replay: recorded sensors -> a fresh estimator B (lockstep), outputs compared
     est2 = ros.add(EstimationNode(context=ros.context))
-    calls2 = _count_calls(est2)
+    calls2 = count_core_calls(est2)
     out: list[Odometry] = []
     probe.create_subscription(Odometry, T.ODOMETRY, out.append, 1000)
 
