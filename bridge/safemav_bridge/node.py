@@ -94,8 +94,8 @@ class BridgeNode(SafemavNode):
             t = _Topic(name, type_name, k, pub, rate)
             self.topics[name] = t
             qos = {"latched": QOS_LATCHED, "image": QOS_IMAGE}.get(kind, QOS_BEST_EFFORT)
-            self.create_subscription(msgs.msg_type(type_name), name,
-                                     lambda raw, t=t: self._on_topic(t, raw), qos, raw=True)
+            self.create_serialized_subscription(msgs.msg_type(type_name), name,
+                                                lambda raw, t=t: self._on_topic(t, raw), qos)
         self._status_pub = self.z.declare_publisher(core.key(self.prefix, "bridge/status"),
                                                     encoding=zenoh.Encoding.APPLICATION_JSON,
                                                     congestion_control=zenoh.CongestionControl.DROP)
@@ -106,7 +106,6 @@ class BridgeNode(SafemavNode):
         self._Arm, self._SetMissionMode = Arm, SetMissionMode
         self.mission_cli = self.create_client(SetMissionMode, topics.SRV_MISSION)
         self.arm_cli = self.create_client(Arm, topics.SRV_ARM)
-        self._wake = self.create_guard_condition(self._drain)
         self._cmd_q = self.z.declare_queryable(core.key(self.prefix, "cmd/*"), self._on_cmd_query)
         self._hb_sub = self.z.declare_subscriber(core.key(self.prefix, "gcs/heartbeat"), self._on_heartbeat)
         self._token = self.z.liveliness().declare_token(core.key(self.prefix, "alive"))
@@ -219,7 +218,7 @@ class BridgeNode(SafemavNode):
             return
         self._inbox.append(item)
         try:
-            self._wake.trigger()
+            self.wake_later(self._drain)
         except Exception:
             pass   # node shutting down: the timer drains whatever is left
 

@@ -14,6 +14,11 @@ estimation:
     pose:
       sigma_r_m: 5.0e-4                    # m, per axis
       sigma_q_rad: 2.0e-3                  # rad, per axis
+      # ASSUMED: a pose may arrive up to 100 ms before the IMU samples of its time have been processed
+      # (real time on two cores: the IMU chain is handled once per 10 ms control tick, and a busy
+      # moment delays it further); it waits for them. The schema's 20 ms rejected most poses of a
+      # --realtime run and the estimate went ok/degraded dozens of times (issue 18).
+      max_future_s: 0.1
     init:
       # The mocap marker frame V of the simulated vehicle coincides with the IMU frame (as after the lab's
       # calibration run): do not re-estimate r_SV/q_SV in flight, where hover makes them unobservable

@@ -10,6 +10,13 @@ links:
   target.vehicle.weave_m: [sim.platform.vehicle.weave_m]
   target.vehicle.height_m: [sim.platform.vehicle.height_m]
   target.pattern.size_m: [sim.platform.size_m]
+# Real-time layout (issue 18): the 400 Hz chain IMU -> estimation -> controller -> allocation -> MAVLink
+# and the recorder and bridge that take its topics run in one process; the local topics are handed
+# over in-process (safemav.common.localbus) and go on DDS only when a subscriber elsewhere asks for
+# them. `--split` runs the processes below as they are, every topic over DDS (the old layout).
+compose:
+  onboard: [link, estimation, control, record]
+local_topics: [/imu, /odometry, /attitude_setpoint, /reference]
 processes:
   - name: sim
     nodes:

@@ -1,5 +1,12 @@
 description: the onboard linear-MPC graph (estimation, mission, linear MPC, MAVLink in attitude mode) against the simulator; the emulated PixRacer closes the attitude loop (thesis 3.4, Fig 3.1)
 params: [vehicles/hex_bidir.yaml, controllers/estimation.yaml, controllers/mpc.yaml]
+# Real-time layout (issue 18): the 400 Hz chain IMU -> estimation -> controller -> allocation -> MAVLink
+# and the recorder and bridge that take its topics run in one process; the local topics are handed
+# over in-process (safemav.common.localbus) and go on DDS only when a subscriber elsewhere asks for
+# them. `--split` runs the processes below as they are, every topic over DDS (the old layout).
+compose:
+  onboard: [link, estimation, control, record]
+local_topics: [/imu, /odometry, /attitude_setpoint, /reference]
 processes:
   - name: sim
     nodes:

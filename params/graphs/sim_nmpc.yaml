@@ -1,6 +1,13 @@
 description: the onboard NMPC graph (estimation, mission, NMPC, allocation, fault identification, MAVLink) against the simulator
 params: [vehicles/hex_bidir.yaml, controllers/estimation.yaml, controllers/nmpc.yaml, controllers/allocation.yaml,
          controllers/fault.yaml]
+# Real-time layout (issue 18): the 400 Hz chain IMU -> estimation -> controller -> allocation -> MAVLink
+# and the recorder and bridge that take its topics run in one process; the local topics are handed
+# over in-process (safemav.common.localbus) and go on DDS only when a subscriber elsewhere asks for
+# them. `--split` runs the processes below as they are, every topic over DDS (the old layout).
+compose:
+  onboard: [link, estimation, control, record]
+local_topics: [/imu, /odometry, /motor_health, /control/wrench, /motor_commands, /reference]
 processes:
   - name: sim
     nodes:

@@ -1,5 +1,12 @@
 description: aerial writing (thesis ch. 5) — hybrid MAV-arm NMPC + allocation (no reversal) through the MAVLink node and the emulator; simulated delta arm, spring pen and wall
 params: [vehicles/mav_arm.yaml, controllers/estimation.yaml, controllers/allocation.yaml, controllers/arm_nmpc.yaml]
+# Real-time layout (issue 18): the 400 Hz chain IMU -> estimation -> controller -> allocation -> MAVLink
+# and the recorder and bridge that take its topics run in one process; the local topics are handed
+# over in-process (safemav.common.localbus) and go on DDS only when a subscriber elsewhere asks for
+# them. `--split` runs the processes below as they are, every topic over DDS (the old layout).
+compose:
+  onboard: [link, estimation, control, record]
+local_topics: [/imu, /odometry, /control/wrench, /motor_commands, /reference]
 processes:
   - name: sim
     nodes:

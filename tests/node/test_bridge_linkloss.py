@@ -9,6 +9,7 @@
   resynchronises (and so does the same ground session after a bridge restart).
 """
 import json
+import re
 import math
 import os
 import signal
@@ -85,7 +86,7 @@ def test_killing_the_ground_station_mid_flight_changes_nothing_onboard(tmp_path,
     gcs = observer = None
     lines = []
     try:
-        log = out / "logs" / "ground.log"
+        log = out / "logs" / "onboard.log"      # the bridge is composed with the flight chain (graph compose:)
         _wait(lambda: log.exists() and "node(s) up" in log.read_text(errors="replace"), 240, run, "the bridge is up")
         gcs = subprocess.Popen(SAFEMAV + ["gcs", "--json", "--vehicle", "mav1", "--keys-dir", str(keys),
                                           "--connect", f"tls/127.0.0.1:{port}", "--heartbeat-hz", "5"],
@@ -127,7 +128,8 @@ def test_killing_the_ground_station_mid_flight_changes_nothing_onboard(tmp_path,
     m = doc["metrics"]
     assert doc["completed"] and "failure" not in m, m.get("failure")
     assert all(code == 0 for code in m["process_exit_codes"].values()), m["process_exit_codes"]
-    assert "ground" in m["process_exit_codes"]                       # the bridge ran in the graph
+    assert "onboard" in m["process_exit_codes"]                      # the bridge ran in the graph:
+    assert re.search(r"node\(s\) up: .*bridge", (out / "logs" / "onboard.log").read_text(errors="replace"))
     # the mission never left its hover: no state after Hold, the hold policy changed nothing
     assert m["mission_states"][-1] == "Hold" and not {"Land", "Abort", "Landed"} & set(m["mission_states"])
     assert m["mission_last_reason"] == "hold commanded"               # the link-loss policy's hold, nothing else
@@ -146,7 +148,7 @@ def test_killing_the_ground_station_mid_flight_changes_nothing_onboard(tmp_path,
     assert t_lost > t_kill, (t_lost, t_kill)                          # the loss came after the kill
     # the bridge's log: the ground station had connected (before the clock started: no event in the
     # supervisor's series), and it was lost once
-    blog = (out / "logs" / "ground.log").read_text(errors="replace")
+    blog = (out / "logs" / "onboard.log").read_text(errors="replace")
     assert blog.count("ground station connected") == 1 and blog.count("ground link lost") == 1, blog[-2000:]
     assert blog.index("ground station connected") < blog.index("ground link lost")
 

@@ -148,7 +148,7 @@ def test_imu_400hz_in_enu_flu_with_fcu_attitude(rig, ros, fast_path):
         (0.5, 0.4, 9.7), abs=1e-5)
     assert m.angular_velocity_covariance[0] == pytest.approx(node.p.imu_noise.gyro_variance)
     stamps = [x.header.stamp.sec + 1e-9 * x.header.stamp.nanosec for x in rig.imu]
-    assert all(b >= a for a, b in zip(stamps, stamps[1:]))
+    assert all(b >= a for a, b in zip(stamps, stamps[1:])), [(i, a, b) for i, (a, b) in enumerate(zip(stamps, stamps[1:])) if b < a][:5]
     assert abs(stamps[-1] - node.now_s()) < 1.0       # graph clock, not the FCU's boot clock
     assert node.fcu_state().imu_rate_hz == pytest.approx(400.0, rel=1e-3)   # from FCU sample stamps
 

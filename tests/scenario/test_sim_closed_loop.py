@@ -55,11 +55,11 @@ def test_sigterm_or_ctrl_c_shuts_everything_down_cleanly(tmp_path, how):
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True)
     try:
         deadline = time.monotonic() + 120
-        log = out / "logs" / "control.log"
+        log = out / "logs" / "onboard.log"     # link + estimation + control composed (graph compose:)
         while time.monotonic() < deadline and not (log.exists() and "node(s) up" in log.read_text()):
             time.sleep(0.5)
         assert log.exists() and "node(s) up" in log.read_text()
-        assert len(alive(out)) == 4
+        assert len(alive(out)) == 2                      # sim, onboard
         time.sleep(3.0)
         if how == "sigterm":
             p.send_signal(signal.SIGTERM)
@@ -72,7 +72,7 @@ def test_sigterm_or_ctrl_c_shuts_everything_down_cleanly(tmp_path, how):
     assert p.returncode == 0, text.decode(errors="replace")[-3000:]
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["metrics"]["failure"] == "interrupted"
-    for name in ("sim", "link", "estimation", "control"):
+    for name in ("sim", "onboard"):
         assert "stopped" in (out / "logs" / f"{name}.log").read_text(), name   # each shut down in order
     assert alive(out) == []
 

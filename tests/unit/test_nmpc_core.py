@@ -95,7 +95,10 @@ def test_plus_minus_are_inverse():
         d = np.array(minus(y, x)).ravel()
         y2 = np.array(plus(x, d)).ravel()
         assert np.allclose(y2[:3], y[:3]) and np.allclose(y2[7:], y[7:])
-        assert quat.angle_between(y2[3:7], y[3:7]) < 1e-9
+        # the quaternions themselves, sign-free: an angle from acos near 1 resolves only ~2e-8 rad
+        # (it failed at 2.98e-8 against a 1e-9 bound), a difference of unit quaternions ~1e-16
+        q2, q = y2[3:7], y[3:7]
+        assert min(np.linalg.norm(q2 - q), np.linalg.norm(q2 + q)) < 1e-12
         assert np.linalg.norm(d[3:6]) <= math.pi + 1e-9
 
 

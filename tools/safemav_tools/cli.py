@@ -23,6 +23,7 @@ BENCHES = {
     "estimation": "safemav.estimation.bench", "sim": "safemav.sim.bench", "lmpc": "safemav.mpc.bench",
     "mavlink": "safemav.mavlink.bench", "record": "safemav.record.bench", "bridge": "safemav_bridge.bench",
     "tracker": "safemav.tracking.bench", "nmpc-arm": "safemav.arm.bench",
+    "graph": "safemav_tools.bench_graph",
 }
 
 # subcommand → "module:function" taking argv (each tool lives with its capability)
@@ -101,6 +102,12 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
                    help="all nodes in one process")
     g.add_argument("--isolate", action="store_const", const="isolate", dest="mode",
                    help="one process per node")
+    g.add_argument("--split", action="store_const", const="split", dest="mode",
+                   help="the graph file's processes without its compose: groups, every topic over DDS "
+                        "(the layout before the real-time work; the graph benchmark's baseline)")
+    p.add_argument("--executor", choices=("events", "single"), default="events",
+                   help="rclpy executor of every process: events (EventsExecutor, default) or single "
+                        "(SingleThreadedExecutor, the baseline)")
     p.add_argument("--no-record", action="store_true", help="do not record an MCAP file")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--mavlink", default=None, metavar="URL",

@@ -55,6 +55,11 @@ class ProcessSpec:
     name: str
     nodes: list
     use_sim_time: bool = False
+    executor: str = "events"
+    local_topics: list = dataclasses.field(default_factory=list)
+
+
+LAYOUTS = ("file", "compose", "isolate", "split")
 
 
 def resolve_file(name: str | Path) -> Path:
@@ -83,8 +88,16 @@ def load_graph(name: str) -> dict:
 
 
 def resolve(graph: dict, extra_files=(), sets=(), mode: str = "file", use_sim_time: bool = False,
-            only: set | None = None) -> list[ProcessSpec]:
-    """Validate every node's parameters and return the processes to start."""
+            only: set | None = None, executor: str = "events") -> list[ProcessSpec]:
+    """Validate every node's parameters and return the processes to start.
+
+    ``mode``: ``file`` = the graph file's layout: its ``compose:`` groups (``{onboard: [link,
+    estimation, control]}``) merged into one process each, whose ``local_topics`` are delivered
+    in-process (safemav.common.localbus); ``split`` = one process per ``processes:`` entry and
+    every topic over DDS (the layout before issue 18, the real-time benchmark's baseline);
+    ``compose`` = every node in one process; ``isolate`` = a process per node."""
+    if mode not in LAYOUTS:
+        raise LaunchError(f"layout {mode!r}: must be one of {', '.join(LAYOUTS)}")
     sets = link_sets(graph.get("links") or {}, sets)
     common = [resolve_file(f) for f in graph.get("params", [])]
     extra = [resolve_file(f) for f in extra_files]
@@ -113,11 +126,39 @@ def resolve(graph: dict, extra_files=(), sets=(), mode: str = "file", use_sim_ti
             raise P.ParamError("--set", expr, None,
                                f"no node named {node!r} in this graph (nodes: "
                                f"{', '.join(ns.name for p in procs for ns in p.nodes)})")
-    if mode == "compose":
-        procs = [ProcessSpec("composed", [n for p in procs for n in p.nodes], use_sim_time)]
+    local = list(graph.get("local_topics") or [])
+    if mode == "file":
+        procs = compose_groups(procs, graph.get("compose") or {}, local, use_sim_time)
+    elif mode == "compose":
+        procs = [ProcessSpec("composed", [n for p in procs for n in p.nodes], use_sim_time, local_topics=local)]
     elif mode == "isolate":
         procs = [ProcessSpec(n.name, [n], use_sim_time) for p in procs for n in p.nodes]
+    for p in procs:
+        p.executor = executor
     return procs
+
+
+def compose_groups(procs: list[ProcessSpec], groups: dict, local: list, use_sim_time: bool) -> list[ProcessSpec]:
+    """Merge the processes named by each ``compose:`` group into one (at the first member's place)."""
+    by_name = {p.name: p for p in procs}
+    member = {}
+    for g, names in groups.items():
+        if not isinstance(names, list) or not names:
+            raise LaunchError(f"compose: {g}: must be a non-empty list of process names")
+        for n in names:
+            if n in member:
+                raise LaunchError(f"compose: process {n} is in two groups ({member[n]}, {g})")
+            member[n] = g
+    out, done = [], set()
+    for p in procs:
+        g = member.get(p.name)
+        if g is None:
+            out.append(p)
+        elif g not in done:
+            done.add(g)
+            nodes = [n for name in groups[g] if name in by_name for n in by_name[name].nodes]
+            out.append(ProcessSpec(g, nodes, use_sim_time, local_topics=local))
+    return out
 
 
 def link_sets(links: dict, sets) -> list:

@@ -16,10 +16,14 @@ import traceback
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     spec = json.loads(open(argv[0]).read())
+    import os
+    if os.environ.get("SAFEMAV_SWITCH_INTERVAL_S"):
+        sys.setswitchinterval(float(os.environ["SAFEMAV_SWITCH_INTERVAL_S"]))
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
 
+    from safemav.common import localbus
     from safemav.common import params as P
+    from safemav.common.rosnode import make_executor
     from safemav_tools.launch import import_class
 
     stop = threading.Event()
@@ -27,7 +31,11 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     from rclpy.signals import SignalHandlerOptions
     rclpy.init(args=["safemav"], signal_handler_options=SignalHandlerOptions.NO)  # our handlers, our order
-    ex = SingleThreadedExecutor()
+    ex = make_executor(spec.get("executor", "events"))
+    bus = None
+    if spec.get("local_topics"):
+        bus = localbus.LocalBus(spec["local_topics"], log=lambda s: print(f"process {spec['name']}: {s}", flush=True))
+    localbus.install(bus)
     nodes = []
     code = 0
     try:
@@ -43,10 +51,29 @@ def main(argv: list[str] | None = None) -> int:
                 node.get_logger().info(f"running as {node.get_name()} (graph name {ns['name']})")
             nodes.append(node)
             ex.add_node(node)
-        print(f"process {spec['name']}: {len(nodes)} node(s) up: {', '.join(n.get_name() for n in nodes)}",
-              flush=True)
-        from safemav.common.rosnode import spin_guarded
+        if bus is not None:
+            problems = bus.check()
+            if problems:
+                for pr in problems:
+                    print(f"safemav: process {spec['name']}: {pr}", file=sys.stderr, flush=True)
+                return 2
+            bus.attach(lambda: ex.create_task(bus.drain))
+            print(f"process {spec['name']}: in-process topics {', '.join(sorted(bus.topics))}", flush=True)
+        print(f"process {spec['name']}: {len(nodes)} node(s) up: {', '.join(n.get_name() for n in nodes)} "
+              f"({spec.get('executor', 'events')} executor)", flush=True)
+        from safemav.common.rosnode import freeze_heap, share_clock, spin_guarded
+        share_clock(nodes)
+        freeze_heap()
+        import os
+        prof = None
+        if os.environ.get("SAFEMAV_CPROFILE_DIR"):          # developer aid: where the process's CPU goes
+            import cProfile
+            prof = cProfile.Profile()
+            prof.enable()
         errors = spin_guarded(ex, stop, nodes[0].get_logger() if nodes else rclpy.logging.get_logger("process"))
+        if prof is not None:
+            prof.disable()
+            prof.dump_stats(os.path.join(os.environ["SAFEMAV_CPROFILE_DIR"], f"{spec['name']}.prof"))
         if errors:
             print(f"process {spec['name']}: {errors} callback error(s) were caught and logged", flush=True)
     except Exception:

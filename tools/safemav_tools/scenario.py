@@ -112,7 +112,8 @@ def run_scenario(args) -> int:
         only = None
         if args.no_record:
             only = node_names - {"recorder"}
-        procs = resolve(graph, extra_files, auto + sets, mode=args.mode, use_sim_time=not real, only=only)
+        procs = resolve(graph, extra_files, auto + sets, mode=args.mode, use_sim_time=not real, only=only,
+                        executor=getattr(args, "executor", "events"))
     except (LaunchError, P.ParamError) as e:
         print(f"safemav: {e}", file=sys.stderr)
         return 2

@@ -29,7 +29,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from safemav.common.grid import StampGrid
 from safemav.common import quat, topics as T
 from safemav.common.params import param, section
-from safemav.common.rosconv import odometry_to_state, reference_arrays
+from safemav.common.rosconv import ReferenceArrays, odometry_to_state, reference_from_msg
 from safemav.common.rosnode import (ERROR, OK, QOS_LATCHED, QOS_STREAM, WARN, SafemavNode, finite, run_node,
                                     stamp_to_s)
 from safemav.common.vehicle import Vehicle
@@ -112,7 +112,8 @@ class ArmNmpcNode(SafemavNode):
         self.f_ref_pub = self.create_publisher(WrenchStamped, T.ARM_FORCE_REFERENCE, QOS_STREAM)
         self.surface_pub = self.create_publisher(PoseStamped, T.ARM_SURFACE, QOS_LATCHED)
         self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
-        self.create_subscription(MultiDOFJointTrajectory, T.REFERENCE, self._on_ref, QOS_STREAM)
+        self.create_subscription(MultiDOFJointTrajectory, T.REFERENCE, self._on_ref, QOS_STREAM,
+                                 adapt=reference_from_msg)
         self.create_subscription(MissionState, T.MISSION_STATE, self._on_mission, QOS_LATCHED)
         self.mission_client = self.create_client(SetMissionMode, T.SRV_MISSION)
         self.timer = self.create_timer(0.05, self._watchdog)
@@ -138,12 +139,11 @@ class ArmNmpcNode(SafemavNode):
             self.mission_state = m.state
             self.t_state = self.now_s()
 
-    def _on_ref(self, m: MultiDOFJointTrajectory) -> None:
-        try:
-            ts, r, q, v, a, wz = reference_arrays(m, stamp_to_s)
-        except (IndexError, AttributeError):
+    def _on_ref(self, ref: ReferenceArrays | None) -> None:
+        if ref is None:
             self.diag.count("rejected_reference")
             return
+        ts, r, q, v, a, wz = ref
         if len(ts) == 0 or not finite(ts, r, q, v) or np.any(np.diff(ts) <= 0):
             self.diag.count("rejected_reference")
             return

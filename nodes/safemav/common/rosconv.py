@@ -1,6 +1,9 @@
 """Message ↔ array conversions used by several nodes (node-side: imports ROS message types)."""
 from __future__ import annotations
 
+import struct
+from typing import NamedTuple
+
 import numpy as np
 
 from . import quat
@@ -32,6 +35,94 @@ def fill_odometry(m, t_stamp, r_WB, q_WB, v_WB, w_B, pose_cov=None, twist_cov=No
     if twist_cov is not None:
         m.twist.covariance = [float(x) for x in np.asarray(twist_cov, float).reshape(36)]
     return m
+
+
+class ReferenceArrays(NamedTuple):
+    """/reference's native type (type adaptation, safemav.common.localbus): K samples of the
+    trajectory the controllers track, absolute times on the graph clock."""
+    t: np.ndarray        # (K,) s
+    r_W: np.ndarray      # (K, 3) m, position in W
+    q_WB: np.ndarray     # (K, 4) [x, y, z, w]
+    v_W: np.ndarray      # (K, 3) m/s
+    a_W: np.ndarray      # (K, 3) m/s^2
+    w_z: np.ndarray      # (K,) rad/s, yaw rate
+
+
+def reference_from_msg(msg) -> ReferenceArrays | None:
+    """trajectory_msgs/MultiDOFJointTrajectory → :class:`ReferenceArrays` (the subscribers' ``adapt``);
+    None for a malformed message (a point without a transform): the subscriber counts it rejected."""
+    try:
+        return ReferenceArrays(*reference_arrays(msg, lambda s: float(s.sec) + 1e-9 * float(s.nanosec)))
+    except (IndexError, AttributeError):
+        return None
+
+
+def reference_native(stamp_ns: int, dt_s: float, r_W, yaw, v_W, a_W, yaw_rate) -> tuple[ReferenceArrays, list]:
+    """The mission's samples k = 0..K-1 at ``stamp + k dt`` → (native arrays, durations (sec, nanosec)
+    of the message's points). Orientation from yaw (quat.from_yaw), as :func:`reference_cdr` encodes it."""
+    K = len(yaw)
+    yaw = np.asarray(yaw, float)
+    q = np.zeros((K, 4))
+    q[:, 2], q[:, 3] = np.sin(0.5 * yaw), np.cos(0.5 * yaw)
+    dur_ns = [int(k * dt_s * 1e9) for k in range(K)]          # as rclpy's Duration(seconds=k dt)
+    t0 = stamp_ns * 1e-9
+    t = np.array([t0 + (d // 1_000_000_000) + 1e-9 * (d % 1_000_000_000) for d in dur_ns])
+    native = ReferenceArrays(t, np.asarray(r_W, float).reshape(K, 3), q, np.asarray(v_W, float).reshape(K, 3),
+                             np.asarray(a_W, float).reshape(K, 3), np.asarray(yaw_rate, float).reshape(K))
+    return native, [(d // 1_000_000_000, d % 1_000_000_000) for d in dur_ns]
+
+
+def _cdr_string(buf: bytearray, s: str) -> None:
+    b = s.encode() + b"\x00"
+    buf += b"\x00" * (-(len(buf) - 4) % 4)
+    buf += struct.pack("<I", len(b)) + b
+
+
+_POINT_FMT: dict[int, struct.Struct] = {}
+
+
+def _point_struct(offset: int) -> struct.Struct:
+    """Layout of one MultiDOFJointTrajectoryPoint with one transform, velocity and acceleration,
+    starting at CDR offset ``offset`` (XCDR1: primitives aligned to their size from the payload start)."""
+    key = offset % 8
+    if key not in _POINT_FMT:
+        fmt, o = "<", offset
+
+        def field(code, size, n=1):
+            nonlocal fmt, o
+            pad = -o % size
+            fmt += "x" * pad + code * n
+            o += pad + size * n
+        field("I", 4); field("d", 8, 7)            # transforms: [1] translation, rotation
+        field("I", 4); field("d", 8, 6)            # velocities: [1] linear, angular
+        field("I", 4); field("d", 8, 6)            # accelerations: [1] linear, angular
+        field("i", 4); field("I", 4)               # time_from_start sec, nanosec
+        _POINT_FMT[key] = struct.Struct(fmt)
+    return _POINT_FMT[key]
+
+
+def reference_cdr(native: ReferenceArrays, stamp_ns: int, durations, frame: str = "world",
+                  joint: str = "body") -> bytes:
+    """The CDR bytes of the trajectory_msgs/MultiDOFJointTrajectory that :func:`reference_arrays`
+    reads back as ``native`` (the bytes rclpy's serialize_message gives for it, test_rosconv): 100
+    points in 0.1 ms instead of 6 ms of Python message objects (issue 18)."""
+    buf = bytearray(b"\x00\x01\x00\x00")            # CDR little endian
+    buf += struct.pack("<iI", stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+    _cdr_string(buf, frame)
+    buf += b"\x00" * (-(len(buf) - 4) % 4)
+    buf += struct.pack("<I", 1)
+    _cdr_string(buf, joint)
+    K = len(native.t)
+    buf += b"\x00" * (-(len(buf) - 4) % 4)
+    buf += struct.pack("<I", K)
+    r, q, v, a, wz = native.r_W, native.q_WB, native.v_W, native.a_W, native.w_z
+    for k in range(K):
+        st = _point_struct(len(buf) - 4)
+        sec, nsec = durations[k]
+        buf += st.pack(1, r[k, 0], r[k, 1], r[k, 2], q[k, 0], q[k, 1], q[k, 2], q[k, 3],
+                       1, v[k, 0], v[k, 1], v[k, 2], 0.0, 0.0, wz[k],
+                       1, a[k, 0], a[k, 1], a[k, 2], 0.0, 0.0, 0.0, sec, nsec)
+    return bytes(buf)
 
 
 def reference_arrays(msg, stamp_to_s):

@@ -23,6 +23,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 
+from . import localbus, trace
 from . import params as P
 from . import topics
 
@@ -77,6 +78,21 @@ def _ros_value(v: Any):
             return v
         return [float(x) for x in v]
     return v
+
+
+class _TracedPublisher:
+    """SAFEMAV_TRACE_DIR set: records (topic, header stamp, monotonic time) of each publish."""
+
+    def __init__(self, pub, topic: str):
+        self._pub, self._topic = pub, topic
+
+    def publish(self, msg) -> None:
+        st = msg.header.stamp
+        trace.record(self._topic, st.sec * 1_000_000_000 + st.nanosec)
+        self._pub.publish(msg)
+
+    def __getattr__(self, name):
+        return getattr(self._pub, name)
 
 
 class Diagnostics:
@@ -143,6 +159,7 @@ class SafemavNode(Node):
 
     def __init__(self, name: str, overrides: dict | None = None, **kwargs):
         # kwargs go to rclpy Node (e.g. context=, namespace=)
+        self._bus = localbus.current()      # in-process delivery of a composed process (or None)
         po = [Parameter(k, value=_ros_value(v)) for k, v in (overrides or {}).items()
               if not k.startswith("use_sim_time")]
         if overrides and "use_sim_time" in overrides:
@@ -173,6 +190,39 @@ class SafemavNode(Node):
     def now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
+    # local topics of a composed process (safemav.common.localbus): same API, no DDS hop in-process
+    def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
+        pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        bus = getattr(self, "_bus", None)
+        pub = bus.publisher(topic, pub) if bus is not None and bus.serves(topic) else pub
+        return _TracedPublisher(pub, topic) if trace.enabled() and topic in trace.TRACED_TOPICS else pub
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, adapt=None, **kwargs):
+        """As rclpy's; ``adapt(msg) -> native``: the callback takes the topic's native type (a local
+        publisher's ``publish_adapted`` hands it over as it is; a ROS message is converted)."""
+        bus = getattr(self, "_bus", None)
+        if bus is not None and bus.serves(topic):
+            kind = "raw" if kwargs.get("raw") else "adapted" if adapt is not None else "msg"
+            return bus.subscribe(topic, callback, self.get_name(), kind, adapt, msg_type)
+        if adapt is not None:
+            return super().create_subscription(msg_type, topic, lambda m: callback(adapt(m)), qos_profile, **kwargs)
+        return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
+
+    def create_serialized_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        """``callback(cdr_bytes)``: a raw DDS subscription, or for a local topic of a composed process
+        the message serialized here (the recorder and the bridge store and forward bytes)."""
+        return self.create_subscription(msg_type, topic, callback, qos_profile, raw=True, **kwargs)
+
+    def wake_later(self, fn) -> bool:
+        """Run ``fn`` on this node's executor thread soon (thread-safe; any executor kind); False if
+        the node is not in an executor yet. rclpy 7.1.6's EventsExecutor has no guard conditions:
+        executor tasks do the same job."""
+        ex = self.executor
+        if ex is None:
+            return False
+        ex.create_task(fn)
+        return True
+
 
 def _defaults_or_none(cls) -> dict:
     import dataclasses
@@ -190,6 +240,61 @@ def _defaults_or_none(cls) -> dict:
         else:
             out[f.name] = None
     return out
+
+
+EXECUTORS = ("events", "single")
+
+
+def make_executor(kind: str = "events", context=None):
+    """The executor of a safemav process. ``events``: rclpy's EventsExecutor (C++ event queue, about
+    half the CPU per message of the wait-set executor here; no guard conditions and no coroutine
+    callbacks in rclpy 7.1.6: safemav nodes use neither on it). ``single``: rclpy's
+    SingleThreadedExecutor, the layout before issue 18 (kept as the benchmark's baseline)."""
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    if kind == "single":
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+    raise ValueError(f"executor {kind!r}: must be one of {', '.join(EXECUTORS)}")
+
+
+def default_executor() -> str:
+    import os
+    kind = os.environ.get("SAFEMAV_EXECUTOR", "events")
+    if kind not in EXECUTORS:
+        raise ValueError(f"SAFEMAV_EXECUTOR={kind!r}: must be one of {', '.join(EXECUTORS)}")
+    return kind
+
+
+def share_clock(nodes) -> int:
+    """Nodes composed in one process on ``use_sim_time``: one /clock subscription (the first node's)
+    drives every node's clock, instead of one per node (8 x 100 Hz wake-ups in the onboard process,
+    issue 18). Uses rclpy 7.1's TimeSource (``attach_clock``); returns the subscriptions removed."""
+    sim = [n for n in nodes if n.get_parameter("use_sim_time").value]
+    if len(sim) < 2:
+        return 0
+    src = sim[0]._time_source
+    removed = 0
+    for n in sim[1:]:
+        ts = n._time_source
+        if ts._clock_sub is not None:
+            n.destroy_subscription(ts._clock_sub)
+            ts._clock_sub = None
+            removed += 1
+        src.attach_clock(n.get_clock())
+    return removed
+
+
+def freeze_heap() -> None:
+    """After the nodes are built, before spinning: move everything allocated so far (numba, CasADi and
+    the solvers' Python objects, ~10^6 of them) out of the cyclic garbage collector's reach. Before
+    this, collections of the old generations scanned them again and again, and took half a core of
+    the onboard process at 400 Hz (py-spy --native: gc_collect_main 40 % of the samples, issue 18).
+    What the callbacks allocate is still collected as usual."""
+    import gc
+    gc.collect()
+    gc.freeze()
 
 
 def spin_guarded(ex, stop: threading.Event, logger, timeout_s: float = 0.05) -> int:
@@ -222,9 +327,9 @@ def run_node(node_cls, argv: list[str] | None = None) -> int:
         print(f"safemav: {e}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    from rclpy.executors import SingleThreadedExecutor
-    ex = SingleThreadedExecutor()
+    ex = make_executor(default_executor())
     ex.add_node(node)
+    freeze_heap()
 
     def _stop(*_):
         stop.set()

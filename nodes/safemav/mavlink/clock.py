@@ -29,8 +29,9 @@ class FcuClock:
         self._min = 0.0
         self._n_since_min_scan = 0
         self.resets = 0
+        self._last: dict[str, tuple[float, float]] = {}   # stream -> (FCU time, stamp) of its last sample
 
-    def stamp(self, fcu_time_s: float, rx_time_s: float) -> float:
+    def stamp(self, fcu_time_s: float, rx_time_s: float, stream: str = "imu") -> float:
         if self.mode == "receive":
             return rx_time_s
         if self.mode == "fcu":
@@ -49,4 +50,12 @@ class FcuClock:
             self._min = min(self.window)          # let the oldest minimum age out of the window
             self._n_since_min_scan = 0
         self._n_since_min_scan += 1
-        return fcu_time_s + self._min
+        out = fcu_time_s + self._min
+        # a newly found smaller delay moves the offset down: a later sample of the same stream never
+        # gets a stamp behind an earlier one's (the first samples after start: the first ones waited
+        # longest), it gets the earlier one's until the stream's own time has caught up
+        last = self._last.get(stream)
+        if not (fcu_jump or graph_jump) and last is not None and fcu_time_s >= last[0] and out < last[1]:
+            out = last[1]
+        self._last[stream] = (fcu_time_s, out)
+        return out

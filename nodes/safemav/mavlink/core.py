@@ -121,8 +121,14 @@ class MavlinkParams:
     command_retries: int = param(3, lo=0, hi=20, doc="re-sends of a COMMAND_LONG without ACK")
     offboard_on_arm: bool = param(True, doc="an arm request first switches PX4 to OFFBOARD")
     imu_frame_id: str = param("imu")
-    imu_fast_path: bool = param(True, doc="publish /imu and /fcu/attitude from the receive thread (lowest "
-                                          "latency); false: from the node thread like everything else")
+    imu_fast_path: bool = param(True, doc="with imu_batch_hz = 0: publish /imu and /fcu/attitude from the "
+                                          "receive thread (lowest latency); false: from the node thread")
+    imu_batch_hz: float = param(100.0, lo=0, hi=1000, unit="Hz",
+                                doc="wake the node thread for the IMU stream only when a sample's stamp crosses "
+                                    "a multiple of 1/imu_batch_hz (the controllers' tick grid, safemav.common."
+                                    "grid), with the samples since the last one: one wake-up per control tick "
+                                    "instead of per sample, and no added latency for the sample a controller "
+                                    "ticks on (issue 18); 0 = every sample on its own")
     imu_stamp: str = param("fcu_offset", choices=("receive", "fcu", "fcu_offset"),
                            doc="how /imu is stamped: receive time, FCU time (simulation), FCU time + "
                                "estimated offset (safemav.mavlink.clock)")

@@ -33,7 +33,14 @@ simulator can tell a repeat from a new tick.
 
 Services: ``/fcu/arm`` (Arm; with ``offboard_on_arm`` an arm request first enters OFFBOARD) and
 ``/fcu/offboard`` (std_srvs/SetBool: true = OFFBOARD, false = AUTO.LOITER), both with COMMAND_ACK,
-retries and timeouts; they are coroutines, so the executor keeps running while they wait.
+retries and timeouts; they are coroutines on a small executor thread of their own, so the node's
+executor keeps running while they wait.
+
+Time: command, mode, battery and attitude timeouts count the graph clock (simulated time in a
+simulation: a lockstep run gives the same timeline on a slow machine as on a fast one; wall time
+on the vehicle); only the link's heartbeat watchdog counts wall time (a stalled simulator is a lost
+link). Real time (issue 18): with ``imu_batch_hz`` the receive thread hands the IMU stream over once
+per control tick, on the sample the controllers tick on (one wake-up, no added latency for it).
 
 Link health: no FCU heartbeat for ``heartbeat_timeout_s`` → link lost (FcuState.connected false,
 /diagnostics ERROR); the link thread reopens the connection every ``reconnect_period_s`` until the FCU
@@ -49,7 +56,8 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import QuaternionStamped
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.clock import Clock, ClockType
 from rclpy.task import Future
 from safemav_interfaces.msg import AttitudeThrust, FcuState, MotorCommands
@@ -58,6 +66,7 @@ from sensor_msgs.msg import BatteryState, Imu
 from std_srvs.srv import SetBool
 
 from safemav.common import topics
+from safemav.common.grid import StampGrid
 from safemav.common.rosnode import (ERROR, OK, QOS_LATCHED, QOS_STREAM, WARN, SafemavNode, run_node,
                                     stamp_to_s, s_to_stamp)
 
@@ -69,8 +78,9 @@ from .link import MavLink, mavlink
 FCU_ATTITUDE = "/fcu/attitude"        # geometry_msgs/QuaternionStamped, q_WB (ENU/FLU), ~50 Hz
 SRV_OFFBOARD = "/fcu/offboard"        # std_srvs/SetBool: true → OFFBOARD, false → AUTO.LOITER
 
-# Messages handled per wake-up of the node thread; the rest after the other ready callbacks.
-_MAX_DRAIN = 8
+# Messages handled per wake-up of the node thread; the rest after the other ready callbacks (a
+# batch is the IMU samples of one control tick plus an attitude: about 5).
+_MAX_DRAIN = 32
 # Sensor streams published straight from the receive thread (rcl publishers are thread-safe), so the
 # 400 Hz IMU path does not wait for an executor cycle.  Their counters are registered up front and
 # written only by the receive thread.
@@ -94,14 +104,14 @@ class MavlinkNode(SafemavNode):
         self.imu_rate = C.RateEstimator()
         self._fcu_clock = FcuClock(p.imu_stamp)
         self._futures: dict[int, Future] = {}
-        self._mode_waiters: list = []     # (mode name, future, monotonic deadline)
+        self._mode_waiters: list = []     # (mode name, future, deadline on the graph clock)
         # command state is shared by the service coroutines (own callback group) and the node thread:
         # one lock, so a MultiThreadedExecutor is safe too (run_node uses a single thread)
         self._cmd_lock = threading.RLock()
         self.armed = False
         self.custom_mode = 0
         self.mode = "UNKNOWN"
-        self._attitude = None            # (q_WB, t_mono)
+        self._attitude = None            # (q_WB, its stamp on the graph clock)
         self._t_battery_status = -math.inf
         self._t_last_setpoint_tx = -math.inf
         self._stale = 0
@@ -115,14 +125,25 @@ class MavlinkNode(SafemavNode):
         self.pub_state = self.create_publisher(FcuState, topics.FCU_STATE, QOS_LATCHED)
         self.create_subscription(AttitudeThrust, topics.ATTITUDE_SETPOINT, self._on_attitude_setpoint, QOS_STREAM)
         self.create_subscription(MotorCommands, topics.MOTOR_COMMANDS, self._on_motor_commands, QOS_STREAM)
-        # Services wait for ACKs as coroutines: their own group, so the rest keeps running meanwhile.
-        self._srv_group = MutuallyExclusiveCallbackGroup()
-        self.create_service(Arm, topics.SRV_ARM, self._srv_arm, callback_group=self._srv_group)
-        self.create_service(SetBool, SRV_OFFBOARD, self._srv_offboard, callback_group=self._srv_group)
+        # Services wait for ACKs as coroutines, on a small executor of their own (a thread that wakes
+        # only for a request or an ACK): rclpy 7.1.6's EventsExecutor, which spins this node, runs no
+        # coroutine callbacks, and a service that blocked the node's executor would block the ACK too.
+        self._srv_node = rclpy.create_node(f"{self.get_name()}_services", context=self.context,
+                                           start_parameter_services=False)
+        self._srv_ex = SingleThreadedExecutor(context=self.context)
+        self._srv_ex.add_node(self._srv_node)
+        self._srv_node.create_service(Arm, topics.SRV_ARM, self._srv_arm)
+        self._srv_node.create_service(SetBool, SRV_OFFBOARD, self._srv_offboard)
+        self._srv_stop = threading.Event()
+        self._srv_thread = threading.Thread(target=self._spin_services, name="mavlink-services", daemon=True)
+        self._srv_thread.start()
+        self._wake_pending = threading.Event()
+        self._batch = StampGrid(1.0 / p.imu_batch_hz) if p.imu_batch_hz > 0 else None
+        self._batch_t0 = None
+        self._queue_lag_max = 0.0
 
         for k in _FAST_COUNTERS:
             self.diag.count(k, 0)
-        self._gc = self.create_guard_condition(self._drain)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0 / p.stream_rate_hz, self._keepalive)          # graph clock (sim time aware)
         self.create_timer(0.05, self._poll, clock=steady)                     # link health, command retries
@@ -143,6 +164,11 @@ class MavlinkNode(SafemavNode):
     # ================================================================== receive side (link thread)
     def _rx_message(self, msg, t_mono: float) -> None:
         rx_time = self.get_clock().now()
+        if self._batch is not None:
+            self._q.put(("msg", msg, t_mono, rx_time))
+            if self._batch_flush(msg, t_mono, rx_time):
+                self._wake()
+            return
         if self.p.imu_fast_path:
             try:
                 mtype = msg.get_type()
@@ -153,14 +179,51 @@ class MavlinkNode(SafemavNode):
                 self.diag.count("fast_path_errors")
                 return
         self._q.put(("msg", msg, t_mono, rx_time))
-        self._gc.trigger()
+        self._wake()
 
     def _rx_error(self, kind: str, detail: str) -> None:
         self._q.put(("err", kind, detail, None))
-        self._gc.trigger()
+        self._wake()
+
+    def _batch_flush(self, msg, t_mono: float, rx_time) -> bool:
+        """Receive thread, imu_batch_hz > 0: stamp the streamed messages here (in arrival order) and
+        say whether the node thread must run now: an IMU sample on the control grid, a message that
+        is not part of the sensor streams, or a batch older than one period."""
+        if self._batch_t0 is None:
+            self._batch_t0 = t_mono
+        try:
+            mtype = msg.get_type()
+            if msg.get_srcSystem() == self.p.target_system and mtype in _FAST_TYPES:
+                t_fcu = msg.time_usec * 1e-6 if mtype == "HIGHRES_IMU" else msg.time_boot_ms * 1e-3
+                msg._safemav_stamp = self._fcu_clock.stamp(t_fcu, rx_time.nanoseconds * 1e-9, mtype)
+                due = mtype == "HIGHRES_IMU" and self._batch.due(msg._safemav_stamp)
+                if not due and t_mono - self._batch_t0 < self._batch.period:
+                    return False
+        except Exception:   # noqa: BLE001 - a malformed message is the node thread's to reject
+            pass
+        self._batch_t0 = None
+        return True
+
+    def _wake(self) -> None:
+        if not self._wake_pending.is_set():          # one executor task per batch of datagrams
+            self._wake_pending.set()
+            if not self.wake_later(self._drain):     # not spinning yet (datagrams before add_node):
+                self._wake_pending.clear()           # the poll timer wakes it
+
+    def _spin_services(self) -> None:
+        while not self._srv_stop.is_set():
+            try:
+                self._srv_ex.spin_once(timeout_sec=0.1)
+            except Exception as e:  # noqa: BLE001 - a bad request must not end the service thread
+                if self._srv_stop.is_set() or not self.context.ok():
+                    return
+                self.diag.count("handler_errors")
+                self.get_logger().warning(f"service thread: {type(e).__name__}: {e}")
 
     # ================================================================== node thread
     def _drain(self) -> None:
+        self._wake_pending.clear()
+        self.diag.count("wakeups")
         for _ in range(_MAX_DRAIN):
             try:
                 kind, a, b, c = self._q.get_nowait()
@@ -168,6 +231,10 @@ class MavlinkNode(SafemavNode):
                 return
             try:
                 if kind == "msg":
+                    lag = time.monotonic() - b
+                    if lag > self._queue_lag_max:
+                        self._queue_lag_max = lag
+                        self.diag.set("rx_queue_lag_max_ms", f"{lag * 1e3:.1f}")
                     self._dispatch(a, b, c)
                 else:
                     self.diag.count(f"rx_{a}_errors")
@@ -176,7 +243,7 @@ class MavlinkNode(SafemavNode):
                 self.diag.count("handler_errors")
                 self._throttled_event(WARN, f"error handling {getattr(a, 'get_type', lambda: '?')()}: "
                                       f"{type(e).__name__}: {e}", log_only=True)
-        self._gc.trigger()   # more left: come back after other callbacks had their turn
+        self._wake()   # more left: come back after other callbacks had their turn
 
     def _dispatch(self, msg, t_mono: float, rx_time) -> None:
         mtype = msg.get_type()
@@ -223,11 +290,14 @@ class MavlinkNode(SafemavNode):
             return
         self.imu_rate.update(msg.time_usec * 1e-6)
         m = Imu()
-        m.header.stamp = s_to_stamp(self._fcu_clock.stamp(msg.time_usec * 1e-6, rx_time.nanoseconds * 1e-9))
+        stamp = getattr(msg, "_safemav_stamp", None)          # batched: stamped by the receive thread
+        if stamp is None:
+            stamp = self._fcu_clock.stamp(msg.time_usec * 1e-6, rx_time.nanoseconds * 1e-9, "HIGHRES_IMU")
+        m.header.stamp = s_to_stamp(stamp)
         m.header.frame_id = self.p.imu_frame_id
         n = self.p.imu_noise
         att = self._attitude
-        if att is not None and t_mono - att[1] <= self.p.attitude_timeout_s:
+        if att is not None and abs(stamp - att[1]) <= self.p.attitude_timeout_s:   # FCU time: load-free
             q = att[0]
             m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w = (float(v) for v in q)
             m.orientation_covariance = [n.orientation_variance, 0.0, 0.0, 0.0, n.orientation_variance, 0.0,
@@ -249,30 +319,33 @@ class MavlinkNode(SafemavNode):
         except ValueError:
             self.diag.count("rejected_attitude")
             return
-        self._attitude = (q, t_mono)
         m = QuaternionStamped()
         # stamped like /imu: the FCU's sample time (time_boot_ms, same boot clock as HIGHRES_IMU's
         # time_usec) mapped into the graph clock, not the time it happened to arrive
-        m.header.stamp = s_to_stamp(self._fcu_clock.stamp(msg.time_boot_ms * 1e-3, rx_time.nanoseconds * 1e-9))
+        stamp = getattr(msg, "_safemav_stamp", None)
+        if stamp is None:
+            stamp = self._fcu_clock.stamp(msg.time_boot_ms * 1e-3, rx_time.nanoseconds * 1e-9, "ATTITUDE_QUATERNION")
+        self._attitude = (q, stamp)
+        m.header.stamp = s_to_stamp(stamp)
         m.header.frame_id = topics.WORLD_FRAME
         m.quaternion.x, m.quaternion.y, m.quaternion.z, m.quaternion.w = (float(v) for v in q)
         self.pub_att.publish(m)
 
     def _on_battery_status(self, msg, t_mono, rx_time) -> None:
         v = C.battery_voltage(msg.voltages, getattr(msg, "voltages_ext", ()))
-        self._t_battery_status = t_mono
+        self._t_battery_status = self.now_s()
         cells = [x / 1000.0 for x in msg.voltages if 0 < x < C.UINT16_MAX]
         self._battery(v, msg.current_battery, msg.battery_remaining, msg.temperature, cells, t_mono, rx_time)
 
     def _on_sys_status(self, msg, t_mono, rx_time) -> None:
-        if t_mono - self._t_battery_status <= self.p.battery_timeout_s:
+        if self.now_s() - self._t_battery_status <= self.p.battery_timeout_s:
             return   # BATTERY_STATUS is the better source
         mv = int(msg.voltage_battery)
         v = mv / 1000.0 if 0 < mv < C.UINT16_MAX else None
         self._battery(v, msg.current_battery, msg.battery_remaining, C.INT16_MAX, [], t_mono, rx_time)
 
     def _battery(self, v, current_ca, remaining, temp_cdeg, cells, t_mono, rx_time) -> None:
-        if not self.voltage.update(v, t_mono):
+        if not self.voltage.update(v, self.now_s()):
             self.diag.count("rejected_battery")
             return
         m = BatteryState()
@@ -289,7 +362,7 @@ class MavlinkNode(SafemavNode):
         m.cell_voltage = [float(c) for c in cells]
         m.location = "fcu"
         self.pub_bat.publish(m)
-        vf, _ = self.voltage.get(t_mono)
+        vf, _ = self.voltage.get(self.now_s())
         self.diag.set("voltage_v", f"{vf:.3f}")
 
     def _on_statustext(self, msg, t_mono, rx_time) -> None:
@@ -303,7 +376,7 @@ class MavlinkNode(SafemavNode):
     def _on_command_ack(self, msg, t_mono, rx_time) -> None:
         res = int(msg.result)
         with self._cmd_lock:
-            pc, done, accepted = self.tracker.on_ack(int(msg.command), res, time.monotonic())
+            pc, done, accepted = self.tracker.on_ack(int(msg.command), res, self.now_s())
             if pc is None:
                 self.diag.count("unexpected_acks")
                 return
@@ -399,7 +472,7 @@ class MavlinkNode(SafemavNode):
 
     def _send_setpoint(self, payload, now: float) -> None:
         p = self.p
-        v, measured = self.voltage.get(time.monotonic())
+        v, measured = self.voltage.get(self.now_s())
         t_us = payload[1] & 0xFFFFFFFFFFFFFFFF
         if payload[0] == "attitude":
             _, _, q_px4, w_frd, thrust_n, use_rates = payload
@@ -431,7 +504,7 @@ class MavlinkNode(SafemavNode):
         fut = Future()
         params = list(params) + [0.0] * (7 - len(params))
         with self._cmd_lock:
-            pc = self.tracker.start(command, params, time.monotonic())
+            pc = self.tracker.start(command, params, self.now_s())
             if pc is None:
                 fut.set_result((False, "busy: the same command is still waiting for its ACK"))
                 return fut
@@ -464,7 +537,7 @@ class MavlinkNode(SafemavNode):
             if self.mode == name:
                 fut.set_result(True)
             else:
-                self._mode_waiters.append((name, fut, time.monotonic() + timeout_s))
+                self._mode_waiters.append((name, fut, self.now_s() + timeout_s))
         return fut
 
     async def _enter_offboard(self):
@@ -515,8 +588,10 @@ class MavlinkNode(SafemavNode):
 
     # ================================================================== periodic
     def _poll(self) -> None:
+        if not self._q.empty():
+            self._wake()
         try:
-            t = time.monotonic()
+            t = self.now_s()                 # command and mode timeouts: graph clock (simulated in a simulation)
             with self._cmd_lock:
                 actions = self.tracker.poll(t)
                 for action, pc in actions:
@@ -535,7 +610,7 @@ class MavlinkNode(SafemavNode):
                 if action == "resend":
                     self.diag.count("command_retries")
                     self._send_command(pc)
-            tr = self.monitor.poll(t)
+            tr = self.monitor.poll(time.monotonic())
             if tr is not None:
                 self._event(ERROR, f"FCU link lost: no heartbeat for {self.p.heartbeat_timeout_s} s; "
                                        "reconnecting")
@@ -638,6 +713,16 @@ class MavlinkNode(SafemavNode):
         link = getattr(self, "link", None)
         if link is not None:
             link.close()
+        stop = getattr(self, "_srv_stop", None)
+        if stop is not None and not stop.is_set():
+            stop.set()
+            self._srv_thread.join(timeout=2.0)
+            self._srv_ex.shutdown(timeout_sec=1.0)
+            self._srv_node.destroy_node()
+
+    def destroy_node(self):
+        self.close()
+        return super().destroy_node()
 
 
 def main(argv=None):

@@ -12,6 +12,8 @@ from safemav_interfaces.srv import Arm, SetMissionMode
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from safemav.common import quat, topics as T
+from safemav.common.localbus import publish_adapted
+from safemav.common.rosconv import reference_cdr, reference_native
 from safemav.common.rosnode import QOS_LATCHED, QOS_STREAM, SafemavNode, finite, run_node
 from rclpy.duration import Duration
 
@@ -56,6 +58,7 @@ class MissionNode(SafemavNode):
         self.create_subscription(BatteryState, T.BATTERY, self._on_battery, 10)
         self.battery_v = float("nan")
         self.t_odom = None
+        self._odom_msg = None
         self.pos_std = float("inf")
         self._last_reason = ""
         self._t_refusal = -math.inf
@@ -69,6 +72,16 @@ class MissionNode(SafemavNode):
         self.timer = self.create_timer(1.0 / self.p.rate_hz, self._tick)
 
     def _on_odom(self, m: Odometry) -> None:
+        # 400 Hz in, used at the mission's rate: keep the newest, convert it in the tick (issue 18).
+        # (In a composed process the publisher reuses its message object: the newest values, read
+        # on the same thread.)
+        self._odom_msg = m
+        self._odom_rx = self.now_s()
+
+    def _take_odom(self) -> None:
+        m, self._odom_msg = self._odom_msg, None
+        if m is None:
+            return
         p, q, v = m.pose.pose.position, m.pose.pose.orientation, m.twist.twist.linear
         r = np.array([p.x, p.y, p.z]); qq = np.array([q.x, q.y, q.z, q.w]); vv = np.array([v.x, v.y, v.z])
         if not finite(r, qq, vv):
@@ -77,7 +90,7 @@ class MissionNode(SafemavNode):
         # twist of nav_msgs/Odometry is in the child frame (body); the mission wants v in W
         v_W = quat.rotate(qq, vv) if np.linalg.norm(qq) > 0.5 else vv
         self.view = (r, v_W, quat.yaw(qq))
-        self.t_odom = self.now_s()
+        self.t_odom = self._odom_rx
         c = m.pose.covariance
         var = max(c[0], c[7], c[14])
         self.pos_std = float(np.sqrt(var)) if np.isfinite(var) and var >= 0 else float("inf")
@@ -102,6 +115,7 @@ class MissionNode(SafemavNode):
             self.battery_v = float(m.voltage)
 
     def _vehicle(self) -> VehicleView | None:
+        self._take_odom()
         if self.view is None:
             return None
         r, v, yaw = self.view
@@ -139,7 +153,9 @@ class MissionNode(SafemavNode):
         t = self.now_s()
         out = self.core.update(t, vv)
         if out.reference is not None:
-            self.ref_pub.publish(reference_msg(out.reference, self.get_clock().now().to_msg()))
+            ref, stamp_ns = out.reference, self.get_clock().now().nanoseconds
+            native, dur = reference_native(stamp_ns, ref.dt, ref.r, ref.yaw, ref.v, ref.a, ref.yaw_rate)
+            publish_adapted(self.ref_pub, native, lambda: reference_cdr(native, stamp_ns, dur))
         self._n += 1
         # one message per transition (a tick may pass through several states), else the state at 2 Hz
         steps = out.transitions or ([(out.previous, out.state, out.reason, out.changed)]

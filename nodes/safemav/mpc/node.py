@@ -34,7 +34,7 @@ from safemav.common.grid import StampGrid
 from safemav.common import quat
 from safemav.common import topics as T
 from safemav.common.params import param
-from safemav.common.rosconv import odometry_to_state, reference_arrays
+from safemav.common.rosconv import ReferenceArrays, odometry_to_state, reference_from_msg
 from safemav.common.rosnode import (ERROR, OK, QOS_LATCHED, QOS_STREAM, WARN, SafemavNode, finite, run_node,
                                     stamp_to_s)
 
@@ -93,7 +93,8 @@ class MpcNode(SafemavNode):
         self.pub = self.create_publisher(AttitudeThrust, T.ATTITUDE_SETPOINT, QOS_STREAM)
         self.stats_pub = self.create_publisher(SolverStats, T.MPC_STATS, QOS_STREAM)
         self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
-        self.create_subscription(MultiDOFJointTrajectory, T.REFERENCE, self._on_ref, QOS_STREAM)
+        self.create_subscription(MultiDOFJointTrajectory, T.REFERENCE, self._on_ref, QOS_STREAM,
+                                 adapt=reference_from_msg)
         self.create_subscription(BatteryState, T.BATTERY, self._on_battery, QOS_STREAM)
         self.create_subscription(FcuState, T.FCU_STATE, self._on_fcu, QOS_LATCHED)
         self.timer = self.create_timer(0.05, self._watchdog)
@@ -113,12 +114,11 @@ class MpcNode(SafemavNode):
             return
         self.voltage = (v, self.now_s())
 
-    def _on_ref(self, m: MultiDOFJointTrajectory) -> None:
-        try:
-            ts, r, q, v, a, wz = reference_arrays(m, stamp_to_s)
-        except (IndexError, AttributeError):
+    def _on_ref(self, ref: ReferenceArrays | None) -> None:
+        if ref is None:
             self.diag.count("rejected_reference")
             return
+        ts, r, q, v, a, wz = ref
         if len(ts) == 0 or not finite(ts, r, q, v, a, wz) or np.any(np.diff(ts) <= 0):
             self.diag.count("rejected_reference")
             return

@@ -27,7 +27,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from safemav.common.grid import StampGrid
 from safemav.common import topics as T
 from safemav.common.params import param, section
-from safemav.common.rosconv import odometry_to_state, reference_arrays
+from safemav.common.rosconv import ReferenceArrays, odometry_to_state, reference_from_msg
 from safemav.common.rosnode import ERROR, OK, QOS_STREAM, WARN, SafemavNode, finite, run_node, stamp_to_s
 
 from safemav.recovery.policy import RecoveryParams, RecoveryPolicy, apply_nmpc
@@ -62,7 +62,8 @@ class NmpcNode(SafemavNode):
         self.stats_pub = self.create_publisher(SolverStats, T.NMPC_STATS, QOS_STREAM)
         self.path_pub = self.create_publisher(Path, T.NMPC_PATH, 5)
         self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
-        self.create_subscription(MultiDOFJointTrajectory, T.REFERENCE, self._on_ref, QOS_STREAM)
+        self.create_subscription(MultiDOFJointTrajectory, T.REFERENCE, self._on_ref, QOS_STREAM,
+                                 adapt=reference_from_msg)
         self.create_subscription(MotorHealth, T.MOTOR_HEALTH, self._on_health, QOS_STREAM)
         p = self.p
         self.recovery = RecoveryPolicy(p.recovery, p.vehicle, p.weights, (p.u_min, p.u_max), (1.0, 1.0, 1.0, 1.0),
@@ -73,22 +74,25 @@ class NmpcNode(SafemavNode):
         self.diag.set("backend", getattr(self.core, "backend", "?"))
 
     def _on_odom(self, m: Odometry) -> None:
+        # 400 Hz in, 100 Hz used: only the sample a tick starts on is converted (issue 18)
+        t = stamp_to_s(m.header.stamp)
+        if not self.grid.due(t):                  # ticks on multiples of the period (safemav.common.grid)
+            if self.x is not None:
+                self.t_x = self.now_s()
+            return
         x = odometry_to_state(m)
         if not finite(x):
             self.diag.count("rejected_odometry")
             return
         self.x = x
         self.t_x = self.now_s()
-        t = stamp_to_s(m.header.stamp)
-        if self.grid.due(t):                      # ticks on multiples of the period (safemav.common.grid)
-            self._tick(m.header.stamp, t)
+        self._tick(m.header.stamp, t)
 
-    def _on_ref(self, m: MultiDOFJointTrajectory) -> None:
-        try:
-            ts, r, q, v, a, wz = reference_arrays(m, stamp_to_s)
-        except (IndexError, AttributeError):
+    def _on_ref(self, ref: ReferenceArrays | None) -> None:
+        if ref is None:
             self.diag.count("rejected_reference")
             return
+        ts, r, q, v, a, wz = ref
         if len(ts) == 0 or not finite(ts, r, q, v, a) or np.any(np.diff(ts) <= 0):
             self.diag.count("rejected_reference")
             return

@@ -21,6 +21,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from safemav.common import params as P
+from safemav.common.localbus import LocalSubscription
 from safemav.common.rosnode import ERROR, OK, WARN, SafemavNode, run_node
 
 from . import schema as S
@@ -182,7 +183,10 @@ class RecorderNode(SafemavNode):
                         pub_ns = (stamp(data) if stamped else None) or None
                         bag.write(topic, data, clock.now().nanoseconds or pub_ns or 0, pub_ns, steady())
 
-        self.subs[topic] = self.create_subscription(cls, topic, on_message, qos, raw=True)
+        self.subs[topic] = self.create_serialized_subscription(cls, topic, on_message, qos)
+        if isinstance(self.subs[topic], LocalSubscription):   # in-process (composed): nothing queued, no burst
+            self.get_logger().info(f"recording {topic} [{type_name}] (in-process)")
+            return
         holder.append(self.subs[topic])
 
         def drain() -> int:
@@ -235,7 +239,7 @@ class RecorderNode(SafemavNode):
             files = self.bag.close()
         for sub in self.subs.values():
             try:
-                self.destroy_subscription(sub)
+                sub.destroy() if isinstance(sub, LocalSubscription) else self.destroy_subscription(sub)
             except Exception:
                 pass
         self.get_logger().info(f"recorded {self.bag.messages} messages on {len(self.bag.topics)} topics "

@@ -38,7 +38,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from safemav.common import quat  # noqa: E402
+from safemav.common import quat, trace  # noqa: E402
 from safemav.common.params import param, section  # noqa: E402
 
 from .core import BatteryState, MocapSample, Periodic, Plant, PlantState  # noqa: E402
@@ -157,6 +157,7 @@ class Px4Emulator:
         self._new_setpoint = False
         self._t_tick_end = plant.t        # sim time at the end of the last tick (lockstep stamp gate)
         self._stamped_stream = False      # a peer streams setpoints stamped on the sim clock
+        self._rt_ref: tuple[float, float] | None = None   # (wall, sim) origin while following the wall clock
         self._cmd = np.zeros(6)
         self._steps_per_tick = int(round(self.p.tick_s / self.p.plant_dt_s))
         self._step_i = 0
@@ -243,6 +244,8 @@ class Px4Emulator:
             if gated != gated_prev:
                 wall0, sim0 = time.monotonic(), self.plant.t
                 gated_prev = gated
+            # real time: the samples of a tick leave at their own times, as a flight controller's do
+            self._rt_ref = (wall0, sim0) if self.p.realtime and not gated else None
             if gated:
                 if not self._new_setpoint:
                     deadline = time.monotonic() + self.p.lockstep_timeout_s
@@ -259,6 +262,7 @@ class Px4Emulator:
                     ahead = (self.plant.t - sim0) / factor - (time.monotonic() - wall0)
                     if ahead < -0.1:      # fell behind (slow host): do not burst to catch up
                         wall0, sim0 = time.monotonic(), self.plant.t
+                        self.stats["realtime_resets"] = self.stats.get("realtime_resets", 0) + 1
                     elif ahead > 0:
                         self.poll(timeout=min(ahead, 0.1))
                         self._heartbeat_wall()
@@ -300,7 +304,9 @@ class Px4Emulator:
             self._step_i += 1
             t = P.t
             if self._imu_clock.due(t):          # the phase of the IMU samples in a tick must not drift:
-                self._send_imu(t)                   # the controllers tick on the sample at the tick's end
+                if self._rt_ref is not None:        # the controllers tick on the sample at the tick's end
+                    self._pace(t)
+                self._send_imu(t)
             m = P.mocap()
             if m is not None and m.seq != self._mocap_seq:
                 self._mocap_seq = m.seq
@@ -317,6 +323,15 @@ class Px4Emulator:
                 if self.stats["on_tick_errors"] == 1:
                     self.statustext(mavlink.MAV_SEVERITY_WARNING, f"sim hook error: {type(e).__name__}")
         return info
+
+    def _pace(self, t: float) -> None:
+        """Real time: wait (serving the link) until the wall clock reaches sim time t."""
+        wall0, sim0 = self._rt_ref
+        while not self._stop.is_set():
+            ahead = (t - sim0) - (time.monotonic() - wall0)
+            if ahead <= 0:
+                return
+            self.poll(timeout=ahead)        # returns early on a datagram (handled): wait the rest
 
     def _flush_events(self):
         ev, self.fcu.events = self.fcu.events, []
@@ -385,6 +400,7 @@ class Px4Emulator:
         h = float(st[2])
         p_hpa = 1013.25 * (1.0 - 2.25577e-5 * h) ** 5.25588
         self._tx.highres_imu_send(int(t * 1e6), *acc, *gyr, *mag_B, p_hpa, 0.0, h, 25.0, 0x1FFF, 0)
+        trace.record("emulator/imu_sent", int(t * 1e6) * 1000)
 
     def _send_attitude(self, t: float):
         st = self.plant.state
@@ -510,6 +526,10 @@ class Px4Emulator:
                      else m.time_boot_ms * 1e-3)
             if stamp > 0.0:
                 self._stamped_stream = True
+                if trace.enabled():
+                    us = m.time_usec if mid == mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET \
+                        else m.time_boot_ms * 1000
+                    trace.record("emulator/setpoint_received", int(us) * 1000)
             if stamp <= 0.0 or stamp >= self._t_tick_end - 1.5e-3:
                 self._new_setpoint = True
             else:
