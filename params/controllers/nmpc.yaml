@@ -2,8 +2,16 @@
 # Gains: the schema defaults (safemav.nmpc.params); Q_q = 5 I is the thesis' "low" orientation gain.
 nmpc:
   ros__parameters:
-    horizon_steps: 200
+    # The thesis horizon (2 s) on a geometric grid of 40 steps, the first 10 ms (safemav.nmpc.params
+    # time_grid): 3x cheaper than 200 uniform 10 ms steps (bench nmpc: median 0.61 against 1.96 ms
+    # here), and with the uniform grid the whole graph could not keep up in real time on two cores
+    # (issue 18: the 400 Hz chain fell seconds behind the vehicle). Lockstep showcase at seed 1: RMSE
+    # 0.057 m, detection 0.085 s, altitude loss 0.059 m, recovered (N = 200: 0.052 m, 0.093 s, 0.09 m).
+    horizon_steps: 40
+    time_grid: geometric
     dt_s: 0.01
+    solver:
+      n_cond: 0                            # 40 stages: no partial condensing (the benchmarked variant)
     rate_hz: 100.0
     deadline_ms: 40.0                      # core fallback only beyond this; ticks over 10 ms are counted as misses
     state_timeout_s: 0.1

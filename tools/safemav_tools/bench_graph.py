@@ -156,11 +156,14 @@ def bench(name: str = "graph", quick: bool = False) -> dict:
     res: dict = {"name": name, "duration_s": duration, "cpus": os.cpu_count(),
                  "loadavg_1min_at_start": os.getloadavg()[0], "out": str(tmp)}
     variants = {}
+    only = [v for v in os.environ.get("SAFEMAV_BENCH_GRAPH_VARIANTS", "").split(",") if v]
     for vname, extra in VARIANTS.items():
+        if only and vname not in only:
+            continue
         print(f"bench graph: flying {vname} for {duration:.0f} s ...", file=sys.stderr, flush=True)
         variants[vname] = run_variant(vname, extra, duration, tmp / vname, seed)
     res["variants"] = variants
-    rt, base = variants["realtime"], variants["baseline"]
+    rt, base = variants.get("realtime", {}), variants.get("baseline", {})
     ratios = {}
     if rt.get("cpu_cores_onboard") and base.get("cpu_cores_onboard"):
         ratios["cpu_onboard_baseline_over_realtime"] = round(base["cpu_cores_onboard"] / rt["cpu_cores_onboard"], 2)

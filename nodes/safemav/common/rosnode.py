@@ -293,8 +293,20 @@ def freeze_heap() -> None:
     the onboard process at 400 Hz (py-spy --native: gc_collect_main 40 % of the samples, issue 18).
     What the callbacks allocate is still collected as usual."""
     import gc
+    import os
     gc.collect()
     gc.freeze()
+    if os.environ.get("SAFEMAV_GC_LOG"):            # developer aid: report collector pauses over 5 ms
+        import time as _time
+        t0 = [0.0]
+
+        def _cb(phase, info):
+            if phase == "start":
+                t0[0] = _time.perf_counter()
+            elif (d := _time.perf_counter() - t0[0]) > 0.005:
+                print(f"gc: generation {info['generation']} pause {d * 1e3:.1f} ms "
+                      f"({info['collected']} collected)", flush=True)
+        gc.callbacks.append(_cb)
 
 
 def spin_guarded(ex, stop: threading.Event, logger, timeout_s: float = 0.05) -> int:
