@@ -177,15 +177,25 @@ def run(setup: Setup, case: Case, recovery: RecoveryParams | None = None, trace:
     hover_ref = NmpcReference.hover(HOVER_R, 0.0, npar)
     m = npar.vehicle.mass_kg
 
+    K = int(round(tg[-1] / npar.dt_s)) + 1        # the horizon sampled every dt_s, then put on the NMPC's grid
+
     def reference(t):
         if traj is None:
             return hover_ref, HOVER_R, 0.0
-        Pk, Vk, Ak, Yk, Wk = traj.sample_horizon(t, N + 1, npar.dt_s)
+        Pk, Vk, Ak, Yk, Wk = traj.sample_horizon(t, K, npar.dt_s)
+        if N + 1 == K and np.allclose(tg, npar.dt_s * np.arange(K)):     # uniform grid: the samples as they are
+            Q = np.array([quat.from_yaw(y) for y in Yk])
+            Wb = np.zeros((N + 1, 3)); Wb[:, 2] = Wk
+            uff = np.zeros((N, 4))
+            uff[:, 3] = m * np.linalg.norm(Ak[:N] + np.array([0.0, 0.0, 9.81]), axis=1)
+            return NmpcReference(Pk, Q, Vk, Wb, uff), Pk[0], Yk[0]
+        ts = t + npar.dt_s * np.arange(K)
         Q = np.array([quat.from_yaw(y) for y in Yk])
-        Wb = np.zeros((N + 1, 3)); Wb[:, 2] = Wk
-        uff = np.zeros((N, 4))
-        uff[:, 3] = m * np.linalg.norm(Ak[:N] + np.array([0.0, 0.0, 9.81]), axis=1)
-        return NmpcReference(Pk, Q, Vk, Wb, uff), Pk[0], Yk[0]
+        Wb = np.zeros((K, 3)); Wb[:, 2] = Wk
+        uff = np.zeros((K, 4))
+        uff[:, 3] = m * np.linalg.norm(Ak + np.array([0.0, 0.0, 9.81]), axis=1)
+        ref = NmpcReference.from_samples(t, ts, Pk, npar, q=Q, v=Vk, w=Wb, u_ff=uff)
+        return ref, Pk[0], Yk[0]
 
     n_ctrl = int(round(duration * 100))
     t_det = math.nan
