@@ -24,3 +24,9 @@ estimation:
       # calibration run): do not re-estimate r_SV/q_SV in flight, where hover makes them unobservable
       # and they would drift within their prior (the estimator's own tests show the calibration converging).
       estimate_calibration: false
+    timeouts:
+      # ASSUMED: 'degraded' after 0.25 s without an accepted pose (schema: 0.1 s). A pose may now wait
+      # up to pose.max_future_s = 0.1 s for the IMU before it is fused (and counts as accepted), and a
+      # late one is fused at its own, older stamp: with 0.1 s the status blinked ok/degraded in healthy
+      # lockstep flight when a mocap sample came 60 ms late (composed onboard process, issue 18).
+      degraded_s: 0.25
