@@ -7,6 +7,7 @@ executor shutdown → nodes destroyed → rclpy shutdown; exit 0.  (rclpy 7.1.6'
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 import threading
@@ -16,8 +17,7 @@ import traceback
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     spec = json.loads(open(argv[0]).read())
-    import os
-    if os.environ.get("SAFEMAV_SWITCH_INTERVAL_S"):
+    if os.environ.get("SAFEMAV_SWITCH_INTERVAL_S"):          # developer aid: the GIL's switch interval
         sys.setswitchinterval(float(os.environ["SAFEMAV_SWITCH_INTERVAL_S"]))
     import rclpy
 
@@ -59,12 +59,13 @@ def main(argv: list[str] | None = None) -> int:
                 return 2
             bus.attach(lambda: ex.create_task(bus.drain))
             print(f"process {spec['name']}: in-process topics {', '.join(sorted(bus.topics))}", flush=True)
+            if nodes:
+                _watch_foreign_publishers(bus, nodes[0])
         print(f"process {spec['name']}: {len(nodes)} node(s) up: {', '.join(n.get_name() for n in nodes)} "
               f"({spec.get('executor', 'events')} executor)", flush=True)
         from safemav.common.rosnode import freeze_heap, share_clock, spin_guarded
         share_clock(nodes)
         freeze_heap()
-        import os
         prof = None
         if os.environ.get("SAFEMAV_CPROFILE_DIR"):          # developer aid: where the process's CPU goes
             import cProfile
@@ -93,6 +94,29 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
     print(f"process {spec['name']}: stopped", flush=True)
     return code
+
+
+def _watch_foreign_publishers(bus, node) -> None:
+    """Every 5 s: a publisher of a local topic in another process does not reach this process's
+    subscribers (safemav.common.localbus) — say so, once per topic, in the log and on /diagnostics."""
+    from rclpy.clock import Clock, ClockType
+    told: set = set()
+
+    def check():
+        try:
+            found = bus.foreign_publishers(node.count_publishers)
+        except Exception:  # noqa: BLE001 - a graph query failing is no reason to stop
+            return
+        for topic, n in found.items():
+            if topic not in told:
+                told.add(topic)
+                msg = (f"{n} publisher(s) of {topic} outside this process: their messages do not reach its "
+                       "in-process subscribers (local_topics of the graph file)")
+                node.get_logger().warning(msg)
+                diag = getattr(node, "diag", None)
+                if diag is not None:
+                    diag.set(f"foreign_publishers{topic.replace('/', '.')}", n)
+    node.create_timer(5.0, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
 def _takes_overrides(cls) -> bool:

@@ -288,10 +288,10 @@ def share_clock(nodes) -> int:
 
 def freeze_heap() -> None:
     """After the nodes are built, before spinning: move everything allocated so far (numba, CasADi and
-    the solvers' Python objects, ~10^6 of them) out of the cyclic garbage collector's reach. Before
-    this, collections of the old generations scanned them again and again, and took half a core of
-    the onboard process at 400 Hz (py-spy --native: gc_collect_main 40 % of the samples, issue 18).
-    What the callbacks allocate is still collected as usual."""
+    the solvers' Python objects) out of the cyclic garbage collector's reach, so that collections of
+    the old generations in flight do not scan them again. A precaution: with it, no collector pause
+    over 5 ms was seen in a real-time showcase (``SAFEMAV_GC_LOG=1``). What the callbacks allocate is
+    still collected as usual."""
     import gc
     import os
     gc.collect()

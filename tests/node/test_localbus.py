@@ -1,0 +1,143 @@
+"""In-process delivery of a composed process's local topics (safemav.common.localbus) with real rclpy
+nodes: the message object reaches the subscribers of the process in the publisher's call, DDS carries
+it only for a subscriber elsewhere, other threads' publishes arrive on the executor thread in order,
+/reference crosses as arrays, and one /clock subscription drives every composed node's clock."""
+import threading
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from safemav.common import localbus
+from safemav.common.rosconv import ReferenceArrays, reference_cdr, reference_from_msg, reference_native
+from safemav.common.rosnode import QOS_STREAM, SafemavNode, share_clock
+
+TOPIC = "/local_test"
+
+
+class Pub(SafemavNode):
+    def __init__(self, **kw):
+        super().__init__("pub", **kw)
+        self.pub = self.create_publisher(Imu, TOPIC, QOS_STREAM)
+        self.ref_pub = self.create_publisher(MultiDOFJointTrajectory, "/reference", QOS_STREAM)
+
+
+class Sub(SafemavNode):
+    def __init__(self, name, fail=False, **kw):
+        super().__init__(name, **kw)
+        self.got, self.threads, self.fail = [], [], fail
+        self.create_subscription(Imu, TOPIC, self._on, QOS_STREAM)
+        self.refs, self.raw = [], []
+        self.create_subscription(MultiDOFJointTrajectory, "/reference", self.refs.append, QOS_STREAM,
+                                 adapt=reference_from_msg)
+        self.create_serialized_subscription(MultiDOFJointTrajectory, "/reference", self.raw.append, QOS_STREAM)
+
+    def _on(self, m):
+        self.threads.append(threading.get_ident())
+        if self.fail:
+            raise RuntimeError("a subscriber's bug")
+        self.got.append(m)
+
+
+@pytest.fixture
+def composed(ros):
+    bus = localbus.LocalBus([TOPIC, "/reference"])
+    localbus.install(bus)
+    try:
+        pub = ros.add(Pub(context=ros.context))
+        bad = ros.add(Sub("bad", fail=True, context=ros.context))
+        sub = ros.add(Sub("sub", context=ros.context))
+    finally:
+        localbus.install(None)
+    assert bus.check() == []
+    bus.attach(lambda: ros.executor.create_task(bus.drain))
+    return bus, pub, bad, sub
+
+
+def test_the_object_reaches_the_process_subscribers_in_the_call_and_dds_only_when_asked(ros, composed):
+    bus, pub, bad, sub = composed
+    m = Imu()
+    m.header.frame_id = "imu"
+    pub.pub.publish(m)
+    assert sub.got and sub.got[-1] is m                 # same object, no DDS, no executor round trip
+    assert bus.errors == 1 and bad.got == []             # the failing subscriber is counted, the others served
+    assert pub.pub.dds.get_subscription_count() == 0     # the process's subscribers made no DDS reader
+    outside = []
+    probe = ros.node("outside")                          # an ordinary DDS subscriber (another process's view)
+    probe.create_subscription(Imu, TOPIC, outside.append, QOS_STREAM)
+    assert ros.spin_until(lambda: pub.pub.dds.get_subscription_count() == 1, 10)
+    m2 = Imu()
+    m2.header.frame_id = "second"
+    pub.pub.publish(m2)
+    assert ros.spin_until(lambda: outside, 10) and outside[-1].header.frame_id == "second"
+    assert sub.got[-1] is m2
+
+
+def test_publishes_from_another_thread_arrive_on_the_executor_thread_in_order(ros, composed):
+    bus, pub, _, sub = composed
+    n0 = len(sub.got)
+
+    def burst():
+        for i in range(50):
+            m = Imu()
+            m.header.stamp = Time(sec=i)
+            pub.pub.publish(m)
+    th = threading.Thread(target=burst)
+    th.start()
+    th.join()
+    assert len(sub.got) == n0                            # queued, not run on the publishing thread
+    assert ros.spin_until(lambda: len(sub.got) == n0 + 50, 10)
+    assert [m.header.stamp.sec for m in sub.got[n0:]] == list(range(50))
+    assert set(sub.threads[n0:]) == {threading.get_ident()}
+
+
+def test_reference_crosses_as_arrays_and_as_the_bytes_of_the_message(ros, composed):
+    bus, pub, _, sub = composed
+    from rclpy.serialization import deserialize_message
+    K, rng = 21, np.random.default_rng(3)
+    r, yaw, v, a, wz = rng.normal(size=(K, 3)), rng.normal(size=K), rng.normal(size=(K, 3)), rng.normal(size=(K, 3)), \
+        rng.normal(size=K)
+    stamp_ns = 7_250_000_000
+    native, dur = reference_native(stamp_ns, 0.05, r, yaw, v, a, wz)
+    calls = []
+
+    def to_cdr():
+        calls.append(1)
+        return reference_cdr(native, stamp_ns, dur)
+    localbus.publish_adapted(pub.ref_pub, native, to_cdr)
+    assert sub.refs[-1] is native and isinstance(native, ReferenceArrays)     # the arrays, untouched
+    assert len(calls) == 1                                                      # serialized once (raw subscriber)
+    msg = deserialize_message(sub.raw[-1], MultiDOFJointTrajectory)
+    back = reference_from_msg(msg)
+    for x, y in zip(back, native):
+        assert np.allclose(x, y, atol=1e-12)
+    assert msg.header.frame_id == "world" and msg.joint_names == ["body"] and len(msg.points) == K
+
+
+def test_a_local_topic_without_a_publisher_in_the_process_is_refused(ros):
+    bus = localbus.LocalBus(["/nobody_publishes"])
+    localbus.install(bus)
+    try:
+        class Lonely(SafemavNode):
+            def __init__(self, **kw):
+                super().__init__("lonely", **kw)
+                self.create_subscription(Imu, "/nobody_publishes", lambda m: None, QOS_STREAM)
+        ros.add(Lonely(context=ros.context))
+    finally:
+        localbus.install(None)
+    (problem,) = bus.check()
+    assert "/nobody_publishes" in problem and "lonely" in problem
+
+
+def test_one_clock_subscription_drives_every_composed_node(ros):
+    nodes = [ros.add(SafemavNode(f"clocked{i}", overrides={"use_sim_time": True}, context=ros.context))
+             for i in range(3)]
+    probe = ros.node("clock_source")
+    assert share_clock(nodes) == 2
+    assert ros.spin_until(lambda: probe.count_subscribers("/clock") == 1, 10)
+    pub = probe.create_publisher(Clock, "/clock", 10)
+    pub.publish(Clock(clock=Time(sec=42, nanosec=5)))
+    assert ros.spin_until(lambda: all(n.get_clock().now().nanoseconds == 42_000_000_005 for n in nodes), 10)
