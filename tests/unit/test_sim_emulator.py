@@ -374,3 +374,29 @@ def test_lockstep_closed_loop_is_deterministic_for_a_seed():
     assert a.shape == b.shape and np.array_equal(a, b)
     assert a[-1, 3] > 0.7                                # it did take off under the client's control
     assert not np.array_equal(a, c)
+
+
+def test_every_command_is_acked_nan_parameters_are_not_set_and_errors_say_why(link):
+    """MAVSDK sends unused COMMAND_LONG parameters as NaN (PX4's "not set"): arm and disarm must be
+    answered; COMMAND_INT too; a handler error is an ACK with MAV_RESULT_FAILED and a STATUSTEXT."""
+    c, emu, _ = link
+    nan = float("nan")
+    c.clear("COMMAND_ACK")
+    c.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0, nan, nan, nan, nan, nan, nan)
+    ack = c.wait("COMMAND_ACK", lambda m: m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
+    assert ack.result in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED)
+    c.clear("COMMAND_ACK")
+    c.mav.command_int_send(1, 1, 0, mavlink.MAV_CMD_DO_SET_MODE, 0, 0, 1.0, MAIN_AUTO, nan, nan, 0, 0, nan)
+    ack = c.wait("COMMAND_ACK", lambda m: m.command == mavlink.MAV_CMD_DO_SET_MODE)
+    assert ack.result in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED)
+    ack = c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, nan)            # which message: not set
+    assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+
+    def broken(*a, **k):                                            # a bug in the flight stack
+        raise ZeroDivisionError("boom")
+    emu.fcu.request_arm = broken
+    c.clear("STATUSTEXT")
+    ack = c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    assert ack.result == mavlink.MAV_RESULT_FAILED
+    text = c.wait("STATUSTEXT", lambda m: "failed" in m.text)
+    assert "ZeroDivisionError" in text.text and emu.stats["command_errors"] == 1

@@ -6,7 +6,7 @@ MAV_TYPE_HEXAROTOR, PX4 custom modes) and converts between the plant's ENU/FLU a
 Sent: HEARTBEAT 1 Hz, HIGHRES_IMU 400 Hz, ATTITUDE_QUATERNION + ATTITUDE 50 Hz,
 LOCAL_POSITION_NED 30 Hz, EXTENDED_SYS_STATE 5 Hz, BATTERY_STATUS and SYS_STATUS 2 Hz,
 COMMAND_ACK, STATUSTEXT on events, PARAM_VALUE, AUTOPILOT_VERSION, TIMESYNC, MISSION_COUNT.
-Accepted: COMMAND_LONG (ARM_DISARM, DO_SET_MODE, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH,
+Accepted: COMMAND_LONG and COMMAND_INT (every one ACKed; NaN parameters are PX4's "not set"; ARM_DISARM, DO_SET_MODE, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH,
 SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES), SET_MODE,
 SET_ATTITUDE_TARGET (PX4 attitude → rate control + mixer at 250 Hz), SET_ACTUATOR_CONTROL_TARGET
 (group 0, controls[0..5] = pass-through motor commands in [-1, 1]), SET_POSITION_TARGET_LOCAL_NED,
@@ -536,8 +536,11 @@ class Px4Emulator:
                 self.stats["stale_setpoints"] = self.stats.get("stale_setpoints", 0) + 1
             return
         if mid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
-            self._command(m.command, [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7],
-                          m.get_srcSystem(), m.get_srcComponent())
+            self._command_acked(m.command, [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7],
+                                m.get_srcSystem(), m.get_srcComponent())
+        elif mid == mavlink.MAVLINK_MSG_ID_COMMAND_INT:     # x, y: degE7 (or local); z as param 7
+            self._command_acked(m.command, [m.param1, m.param2, m.param3, m.param4, m.x * 1e-7, m.y * 1e-7, m.z],
+                                m.get_srcSystem(), m.get_srcComponent())
         elif mid == mavlink.MAVLINK_MSG_ID_SET_MODE:
             main, sub = (m.custom_mode >> 16) & 0xFF, (m.custom_mode >> 24) & 0xFF
             ok, why = self.fcu.request_mode(t, main, sub, self.plant.state)
@@ -572,26 +575,40 @@ class Px4Emulator:
         v, typ = self._params[name]
         self._tx.param_value_send(name.encode(), v, typ, len(self._params), index)
 
+    def _command_acked(self, cmd: int, prm: list, src_sys: int, src_comp: int):
+        """Every command gets a COMMAND_ACK, as from PX4: a handler error is MAV_RESULT_FAILED with a
+        STATUSTEXT saying why (nothing fails silently)."""
+        try:
+            self._command(cmd, [float(x) for x in prm], src_sys, src_comp)
+        except Exception as e:  # noqa: BLE001 - the peer must hear about it
+            self.stats["command_errors"] = self.stats.get("command_errors", 0) + 1
+            self._ack(cmd, mavlink.MAV_RESULT_FAILED, src_sys, src_comp)
+            self.statustext(mavlink.MAV_SEVERITY_ERROR, f"command {cmd} failed: {type(e).__name__}"[:50])
+
     def _command(self, cmd: int, prm: list, src_sys: int, src_comp: int):
+        """``prm``: the 7 parameters; NaN is PX4's "not set" (MAVSDK sends unused ones as NaN)."""
         fcu, t, st = self.fcu, self.plant.t, self.plant.state
+
+        def num(i: int, default: float = 0.0) -> float:
+            return prm[i] if math.isfinite(prm[i]) else default
         ACC, DEN, UNS = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_UNSUPPORTED
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            ok, why = fcu.request_arm(t, prm[0] > 0.5, force=int(prm[1]) == FORCE_MAGIC)
+            ok, why = fcu.request_arm(t, num(0) > 0.5, force=int(num(1)) == FORCE_MAGIC)
             if not ok:
                 self.statustext(mavlink.MAV_SEVERITY_CRITICAL, why)
             self._ack(cmd, ACC if ok else DEN, src_sys, src_comp)
             self._flush_events()
             self._send_heartbeat()
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
-            if int(prm[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                ok, why = fcu.request_mode(t, int(prm[1]), int(prm[2]), st)
+            if int(num(0)) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                ok, why = fcu.request_mode(t, int(num(1)), int(num(2)), st)
             else:
                 ok, why = False, "only custom modes"
             self._ack(cmd, ACC if ok else DEN, src_sys, src_comp)
             self._flush_events()
             self._send_heartbeat()
         elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
-            ok, why = fcu.takeoff(t, st, prm[6] if math.isfinite(prm[6]) and prm[6] != 0 else None)
+            ok, why = fcu.takeoff(t, st, num(6) or None)
             if not ok:
                 self.statustext(mavlink.MAV_SEVERITY_CRITICAL, why)
             self._ack(cmd, ACC if ok else DEN, src_sys, src_comp)
@@ -604,20 +621,20 @@ class Px4Emulator:
             key = {mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: "imu", mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: "att",
                    mavlink.MAVLINK_MSG_ID_ATTITUDE: "att", mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "pos",
                    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: "bat", mavlink.MAVLINK_MSG_ID_SYS_STATUS: "bat",
-                   mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "ext"}.get(int(prm[0]))
-            if key is None or prm[1] == 0:
+                   mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "ext"}.get(int(num(0, -1)))
+            if key is None or num(1) == 0:
                 self._ack(cmd, ACC if key else UNS, src_sys, src_comp)
                 return
-            if prm[1] < 0:
+            if num(1) < 0:
                 self._rates[key] = 1e-6
             else:
-                self._rates[key] = float(np.clip(1e6 / prm[1], 0.1, 1000.0))
+                self._rates[key] = float(np.clip(1e6 / num(1), 0.1, 1000.0))
             self._next[key] = t
             if key == "imu":
                 self._imu_clock.reset(self._rates["imu"], t)
             self._ack(cmd, ACC, src_sys, src_comp)
         elif cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            want = int(prm[0]) if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE else mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            want = int(num(0, -1)) if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE else mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
             senders = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._send_version,
                        mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._send_heartbeat,
                        mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: self._send_battery,
