@@ -15,6 +15,7 @@ touchdown, disarmed by the mission itself), a rule refusal based on the real mis
 import threading
 
 import numpy as np
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 import pytest
 from nav_msgs.msg import Odometry
 from safemav_interfaces.msg import FcuState, MissionState
@@ -129,8 +130,11 @@ def test_ground_commands_reach_the_real_mission_node_and_take_effect(ros, keys):
     bridge = ros.add(BridgeNode(overrides=over["bridge"], context=ros.context))
     ros.add(MissionNode(overrides=over["mission"], context=ros.context))
     world = World(ros)
-    ros_states = []                                      # every /mission/state the graph saw
-    world.n.create_subscription(MissionState, T.MISSION_STATE, ros_states.append, QOS_LATCHED)
+    ros_states = []                                      # every /mission/state the graph saw: a deep
+    # history (QOS_LATCHED keeps 1: on a loaded machine two states between spins lost one of them here)
+    every = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    world.n.create_subscription(MissionState, T.MISSION_STATE, ros_states.append, every)
     ground_states = []                                   # every mission state the ground decoded (not resyncs)
 
     def on_sample(topic, m, t_rx, resync):

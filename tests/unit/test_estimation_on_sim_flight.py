@@ -318,7 +318,9 @@ def test_a_half_second_pose_dropout_keeps_the_vehicle_flying(flights):
     during = (log.t > t0 + p.timeouts.degraded_s + 0.01) & (log.t < t1)
     after = log.t > t1 + 0.05
     assert np.all(log.status[log.t < t0] == "ok")
-    assert during.sum() >= 7 and np.all(log.status[during] == "degraded")
+    # the rest of the dropout after degraded_s, at the log's rate (all of it, less a sample at each end)
+    expected = (t1 - t0 - p.timeouts.degraded_s - 0.01) / np.median(np.diff(log.t))
+    assert during.sum() >= expected - 2 and during.sum() >= 3 and np.all(log.status[during] == "degraded")
     assert np.all(log.status[after] == "ok") and "lost" not in set(log.status)
     e_r, sig = log.e_r["matched"], log.sig_r["matched"]
     win = (log.t >= t0) & (log.t < t1 + 0.5)
