@@ -6,7 +6,7 @@ included) for ``duration`` s of flight, twice in the same run:
 - ``realtime``: the layout of the graph file (link, estimation, control, recorder and bridge composed
   in one process, the 400 Hz chain handed over in-process) with rclpy's EventsExecutor;
 - ``baseline``: the layout before issue 18 (``--split``: every process of the graph file, every topic
-  over DDS), SingleThreadedExecutor, no IMU batching in the MAVLink node.
+  over DDS), SingleThreadedExecutor.
 
 For each it reports CPU per process in cores (CPU-seconds per wall-second, sampled from /proc over the
 flight, after start-up; the simulator and the launcher separately from the onboard graph), the rate of
@@ -38,7 +38,7 @@ ONBOARD = {"onboard", "link", "estimation", "control", "ground", "record"}
 
 VARIANTS = {
     "realtime": [],
-    "baseline": ["--split", "--executor", "single", "--set", "mavlink.imu_batch_hz=0"],
+    "baseline": ["--split", "--executor", "single"],
 }
 
 

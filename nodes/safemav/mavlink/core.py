@@ -123,12 +123,14 @@ class MavlinkParams:
     imu_frame_id: str = param("imu")
     imu_fast_path: bool = param(True, doc="with imu_batch_hz = 0: publish /imu and /fcu/attitude from the "
                                           "receive thread (lowest latency); false: from the node thread")
-    imu_batch_hz: float = param(100.0, lo=0, hi=1000, unit="Hz",
-                                doc="wake the node thread for the IMU stream only when a sample's stamp crosses "
-                                    "a multiple of 1/imu_batch_hz (the controllers' tick grid, safemav.common."
-                                    "grid), with the samples since the last one: one wake-up per control tick "
-                                    "instead of per sample, and no added latency for the sample a controller "
-                                    "ticks on (issue 18); 0 = every sample on its own")
+    imu_batch_hz: float = param(0.0, lo=0, hi=1000, unit="Hz",
+                                doc="> 0: wake the node thread for the IMU stream only when a sample's stamp "
+                                    "crosses a multiple of 1/imu_batch_hz (the controllers' tick grid), with "
+                                    "the samples since the last one. 0 (default): every sample on its own; a "
+                                    "busy node thread still takes what queued up in one go. Measured in the "
+                                    "composed graph (bench graph, 40 s): 0 gives IMU -> wire 2.3 / 5.6 ms "
+                                    "(median / p99) at 0.54 cores, 100 Hz 3.5 / 7.5 ms at 0.52 cores: the "
+                                    "tick's sample waited behind the three before it")
     imu_stamp: str = param("fcu_offset", choices=("receive", "fcu", "fcu_offset"),
                            doc="how /imu is stamped: receive time, FCU time (simulation), FCU time + "
                                "estimated offset (safemav.mavlink.clock)")

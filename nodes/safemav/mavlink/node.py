@@ -39,8 +39,10 @@ executor keeps running while they wait.
 Time: command, mode, battery and attitude timeouts count the graph clock (simulated time in a
 simulation: a lockstep run gives the same timeline on a slow machine as on a fast one; wall time
 on the vehicle); only the link's heartbeat watchdog counts wall time (a stalled simulator is a lost
-link). Real time (issue 18): with ``imu_batch_hz`` the receive thread hands the IMU stream over once
-per control tick, on the sample the controllers tick on (one wake-up, no added latency for it).
+link). Real time (issue 18): each IMU sample is handed over as it arrives (the fast path publishes it
+from the receive thread; in a composed process the local delivery is queued to the node thread,
+which takes whatever queued up in one go when it was busy); ``imu_batch_hz`` > 0 hands the stream
+over once per control tick instead (measured slower: the tick's sample waits behind the others).
 
 Link health: no FCU heartbeat for ``heartbeat_timeout_s`` → link lost (FcuState.connected false,
 /diagnostics ERROR); the link thread reopens the connection every ``reconnect_period_s`` until the FCU
