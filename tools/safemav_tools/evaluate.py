@@ -150,12 +150,13 @@ def step(series, sc: dict) -> dict:
 def moving_window(ref, speed_min_mps: float = 1e-3) -> tuple[float, float] | None:
     """(t0, t1) of the last interval in which the reference moves (faster than ``speed_min_mps``):
     the print path after its transfer and settling hover."""
+    # a reference published twice at one stamp (a timer catching up on a clock that jumped: the
+    # EventsExecutor fires every missed period) says nothing about speed: keep the first of each stamp
+    ref = ref[np.concatenate([[True], np.diff(ref[:, 0]) > 1e-6])] if len(ref) else ref
     if len(ref) < 3:
         return None
     dt = np.diff(ref[:, 0])
-    ok = dt > 1e-6
-    sp = np.zeros(len(dt))
-    sp[ok] = np.linalg.norm(np.diff(ref[:, 1:4], axis=0)[ok], axis=1) / dt[ok]
+    sp = np.linalg.norm(np.diff(ref[:, 1:4], axis=0), axis=1) / dt
     moving = sp > speed_min_mps
     if not moving.any():
         return None

@@ -214,12 +214,23 @@ class SafemavNode(Node):
         return self.create_subscription(msg_type, topic, callback, qos_profile, raw=True, **kwargs)
 
     def wake_later(self, fn) -> bool:
-        """Run ``fn`` on this node's executor thread soon (thread-safe; any executor kind); False if
-        the node is not in an executor yet. rclpy 7.1.6's EventsExecutor has no guard conditions:
-        executor tasks do the same job."""
+        """Run ``fn`` on this node's executor soon (thread-safe; any executor kind); False if the node is
+        not in an executor yet. A guard condition on rclpy's wait-set executors; an executor task on
+        the EventsExecutor, which has no guard conditions in rclpy 7.1.6."""
         ex = self.executor
         if ex is None:
             return False
+        from rclpy.executors import Executor
+        if isinstance(ex, Executor):
+            # rclpy's wait-set executors: a guard condition, whose callback runs in the node's callback
+            # group (a task would not: on a MultiThreadedExecutor tasks run beside everything else,
+            # and each one woke all its threads)
+            gcs = self.__dict__.setdefault("_wake_gcs", {})
+            gc = gcs.get(fn)
+            if gc is None:
+                gc = gcs[fn] = self.create_guard_condition(fn)
+            gc.trigger()
+            return True
         ex.create_task(fn)
         return True
 

@@ -140,6 +140,7 @@ class MavlinkNode(SafemavNode):
         self._srv_thread = threading.Thread(target=self._spin_services, name="mavlink-services", daemon=True)
         self._srv_thread.start()
         self._wake_pending = threading.Event()
+        self._drain_lock = threading.Lock()
         self._batch = StampGrid(1.0 / p.imu_batch_hz) if p.imu_batch_hz > 0 else None
         self._batch_t0 = None
         self._queue_lag_max = 0.0
@@ -224,8 +225,21 @@ class MavlinkNode(SafemavNode):
 
     # ================================================================== node thread
     def _drain(self) -> None:
-        self._wake_pending.clear()
-        self.diag.count("wakeups")
+        # executor tasks are not bound to the node's callback group: on a multi-threaded executor two
+        # could run at once and hand messages over out of order; one drains, the other leaves it
+        if not self._drain_lock.acquire(blocking=False):
+            return
+        try:
+            self._wake_pending.clear()
+            self.diag.count("wakeups")
+            self._drain_some()
+        finally:
+            self._drain_lock.release()
+        if not self._q.empty():      # more left (or arrived meanwhile): come back after the other callbacks
+            self._wake_pending.clear()
+            self._wake()
+
+    def _drain_some(self) -> None:
         for _ in range(_MAX_DRAIN):
             try:
                 kind, a, b, c = self._q.get_nowait()
@@ -245,7 +259,6 @@ class MavlinkNode(SafemavNode):
                 self.diag.count("handler_errors")
                 self._throttled_event(WARN, f"error handling {getattr(a, 'get_type', lambda: '?')()}: "
                                       f"{type(e).__name__}: {e}", log_only=True)
-        self._wake()   # more left: come back after other callbacks had their turn
 
     def _dispatch(self, msg, t_mono: float, rx_time) -> None:
         mtype = msg.get_type()

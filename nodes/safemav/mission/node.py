@@ -59,6 +59,7 @@ class MissionNode(SafemavNode):
         self.battery_v = float("nan")
         self.t_odom = None
         self._odom_msg = None
+        self._t_last_tick = None
         self.pos_std = float("inf")
         self._last_reason = ""
         self._t_refusal = -math.inf
@@ -133,6 +134,13 @@ class MissionNode(SafemavNode):
         return resp
 
     def _tick(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        if now == self._t_last_tick:
+            # the clock has not moved (rclpy's EventsExecutor fires every missed period of a timer when
+            # a simulated clock jumps): nothing new to compute, and no second reference at one stamp
+            self.diag.count("repeated_ticks")
+            return
+        self._t_last_tick = now
         vv = self._vehicle()
         if vv is None:
             # no state estimate at all: nothing to fly, but say why (the pre-flight view of it)
