@@ -31,6 +31,9 @@ ONLINE = {
     "estimation": ["safemav.estimation.kernels.step", "safemav.estimation.kernels.update",
                    "safemav.estimation.kernels.body_output"],
     "fault": ["safemav.fault.ekf.full_step", "safemav.fault.ekf.replay"],
+    # the allocation's pattern QPs (its constructor solves them once): a stall in the first wrench
+    # callback would lose a real-time flight
+    "allocation": ["safemav.allocation.qp.solve_patterns", "safemav.allocation.qp.select_pattern"],
 }
 
 

@@ -485,7 +485,9 @@ def test_arm_and_offboard_on_a_multithreaded_executor(ros):
     try:
         assert cli.wait_for_service(timeout_sec=5)
         end = time.monotonic() + 5
-        while not (node.monitor.connected and node.gate.fresh(node.now_s())) and time.monotonic() < end:
+        # PX4 (the peer) refuses OFFBOARD until setpoints reach it: wait for them there, not only at the node
+        while not (node.monitor.connected and node.gate.fresh(node.now_s()) and len(peer.state.attitude_targets) >= 5) \
+                and time.monotonic() < end:
             time.sleep(0.02)
         peer.drop_commands[mavlink.MAV_CMD_COMPONENT_ARM_DISARM] = 1     # one retry on the way
         fut = cli.call_async(Arm.Request(arm=True))
