@@ -34,6 +34,7 @@ GROUND_TRUTH_CONTACT = "/ground_truth/contact_force"  # geometry_msgs/WrenchStam
 GROUND_TRUTH = "/ground_truth/odometry"   # nav_msgs/Odometry, 100 Hz, sim only, evaluation only
 GROUND_TRUTH_MOTORS = "/ground_truth/motors"  # safemav_interfaces/MotorCommands (actual thrusts), sim only
 GROUND_TRUTH_TARGET = "/ground_truth/target"  # nav_msgs/Odometry, 100 Hz, sim only, evaluation only (landing pattern)
+SIM_LOCKSTEP_POSE = "/sim/lockstep/pose"  # std_msgs/Header, sim lockstep only: stamp of each pose the estimator took
 DIAGNOSTICS = "/diagnostics"              # diagnostic_msgs/DiagnosticArray, 1 Hz per node + on events
 
 SRV_ARM = "/fcu/arm"                      # safemav_interfaces/Arm

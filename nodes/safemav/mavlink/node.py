@@ -141,6 +141,7 @@ class MavlinkNode(SafemavNode):
         self._srv_thread.start()
         self._wake_pending = threading.Event()
         self._drain_lock = threading.Lock()
+        self._t_imu_newest = -math.inf     # graph time of the newest /imu published [s]
         self._batch = StampGrid(1.0 / p.imu_batch_hz) if p.imu_batch_hz > 0 else None
         self._batch_t0 = None
         self._queue_lag_max = 0.0
@@ -326,6 +327,8 @@ class MavlinkNode(SafemavNode):
         m.angular_velocity_covariance = [g, 0.0, 0.0, 0.0, g, 0.0, 0.0, 0.0, g]
         m.linear_acceleration_covariance = [a, 0.0, 0.0, 0.0, a, 0.0, 0.0, 0.0, a]
         self.pub_imu.publish(m)
+        # (a clock that went back by over a second, replay or FCU reboot, starts it again)
+        self._t_imu_newest = stamp if stamp < self._t_imu_newest - 1.0 else max(self._t_imu_newest, stamp)
         self.diag.count("imu_published")
 
     def _on_attitude_quaternion(self, msg, t_mono, rx_time) -> None:
@@ -453,7 +456,10 @@ class MavlinkNode(SafemavNode):
             self._throttled_event(WARN, f"motor commands: {type(e).__name__}: {e}", log_only=True)
 
     def _offer(self, payload, stamp: float, now: float) -> None:
-        verdict = self.gate.offer(payload, stamp, now)
+        # "from the future" is judged against the newest IMU sample handed over as well as the graph
+        # clock: a setpoint computed from that sample is not from the future even when /clock (another
+        # process's DDS stream) arrives after it, as it may under load (lockstep stalled on it: issue 18)
+        verdict = self.gate.offer(payload, stamp, max(now, self._t_imu_newest))
         if verdict != "send":
             self._stale += 1
             self.diag.count(f"setpoints_{verdict}")

@@ -412,6 +412,13 @@ class Plant:
         acc = S[K.S_SF:K.S_SF + 3].copy()
         gyro = S[10:13].copy()
         imu = self.params.imu
+        dv_W = S[K.S_DV:K.S_DV + 3]
+        if dv_W.any():
+            # a touchdown's contact impulse (the kinematic contact stops the body within one 1 ms step):
+            # an IMU integrating over its sample period sees dv / T there, so the estimator's velocity
+            # stops with the body's (without it the estimate sank on through the ground)
+            acc += quat.to_matrix(S[6:10]).T @ dv_W * imu.rate_hz
+            S[K.S_DV:K.S_DV + 3] = 0.0
         if self._imu_offset:
             r = self._r_BS
             w = gyro

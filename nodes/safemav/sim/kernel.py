@@ -50,7 +50,8 @@ S_FEXT = 57           # 3 external force (W)
 S_POWER = 60          # electrical power (W)
 S_MTOT = 61           # 3 total moment on the body (B), last step
 S_FTOT = 64           # 3 total non-gravity force (B), last step
-S_SIZE = 67
+S_DV = 67             # 3 velocity change of contact impulses (W) not yet seen by an IMU sample
+S_SIZE = 70
 
 # ------------------------------------------------------------------ parameter layout
 P_MASS = 0
@@ -370,6 +371,8 @@ def step(S, P, cmd, noise, dt):
             if vimp > P[P_CRASH_V]:
                 S[S_CRASHED] = 1.0
             S[2] = zc
+            for j in range(3):               # the impulse stops the body: the next IMU sample sees it
+                S[S_DV + j] -= S[S_V + j]
             S[S_V:S_V + 3] = 0.0
             S[S_W:S_W + 3] = 0.0
             # level the attitude, keep yaw

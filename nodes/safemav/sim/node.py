@@ -18,9 +18,11 @@ from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from safemav_interfaces.msg import MotorCommands
 from safemav_interfaces.srv import InjectFault
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from safemav.common import topics as T
+from safemav.common import trace
 from safemav.common.params import param, section
 from safemav.common.rosconv import fill_odometry
 from safemav.common.rosnode import QOS_STREAM, SafemavNode, WARN, run_node, s_to_stamp
@@ -65,6 +67,9 @@ class SimNodeParams(SimConfig):
                                         "— JIT caches being filled — does not eat the mission's time)")
 
 
+_STAMP_TOL_S = 1.5e-3       # stamps cross MAVLink as µs / ms: a command for tick t may read up to this early
+
+
 class SimNode(SafemavNode):
     schema = SimNodeParams
 
@@ -85,6 +90,11 @@ class SimNode(SafemavNode):
         self.motors_pub = self.create_publisher(MotorCommands, T.GROUND_TRUTH_MOTORS, QOS_STREAM)
         self.mocap_pub = self.create_publisher(PoseStamped, T.MOCAP_POSE, QOS_STREAM)
         self.create_service(InjectFault, T.SRV_INJECT_FAULT, self._on_inject)
+        self._echo_cv = threading.Condition()
+        self._closing = False
+        self._arm_cmd_t = -math.inf         # newest arm command stamp (state time it was computed from) [s]
+        self._echo_t = -math.inf            # newest pose stamp the estimator echoed (lockstep) [s]
+        self._echo_sub = self.create_subscription(Header, T.SIM_LOCKSTEP_POSE, self._on_pose_echo, QOS_STREAM)
         self._odom = Odometry()
         self._odom.header.frame_id = T.WORLD_FRAME
         self._odom.child_frame_id = T.BODY_FRAME
@@ -133,7 +143,13 @@ class SimNode(SafemavNode):
             m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(x) for x in info.mocap.r_WV)
             o = m.pose.orientation
             o.x, o.y, o.z, o.w = (float(x) for x in info.mocap.q_WV)
-            self.mocap_pub.publish(m)
+            if self.p.lockstep and not self.p.realtime:
+                # lockstep: the pose goes out when the next tick starts (the setpoint computed from this
+                # tick's IMU has arrived by then) and that tick waits until the estimator has taken it,
+                # so each pose is fused before the same IMU sample on every machine (issue 18)
+                self.emu.call(lambda m=m, t=info.mocap.t_capture: self._deliver_pose_lockstep(m, t))
+            else:
+                self._deliver_pose(m, info.mocap.t_capture)
         self._n += 1
         if self.arm is not None:
             self._arm_tick(info, stamp)
@@ -148,6 +164,8 @@ class SimNode(SafemavNode):
             mc.failed = [bool(e < 0.5) for e in tr.efficiency]
             self.motors_pub.publish(mc)
         if self._n % 100 == 0 or self.emu.stats.get("lockstep_timeouts", 0) != self._timeouts_seen:
+            if self.emu.stats.get("lockstep_timeouts", 0) != self._timeouts_seen:
+                trace.record("sim/lockstep_timeout", int(info.t * 1e6) * 1000)
             self._timeouts_seen = self.emu.stats.get("lockstep_timeouts", 0)
             self.diag.set("lockstep_timeouts", self.emu.stats.get("lockstep_timeouts", 0))
             self.diag.set("stale_setpoints", self.emu.stats.get("stale_setpoints", 0))
@@ -157,6 +175,28 @@ class SimNode(SafemavNode):
             self.diag.set("fcu_mode", info.mode)
         if info.truth.crashed:
             self.diag.status(2, "vehicle crashed")
+
+    def _deliver_pose(self, m: PoseStamped, t_capture: float) -> None:
+        self.mocap_pub.publish(m)
+        trace.record("sim/mocap_published", int(round(t_capture * 1e6)) * 1000)
+
+    def _deliver_pose_lockstep(self, m: PoseStamped, t_capture: float) -> None:
+        """Publish one pose and wait (wall time, at most emulator.lockstep_timeout_s) until the estimator
+        echoes its stamp on /sim/lockstep/pose. Without an echoing estimator in the graph it only publishes."""
+        self._deliver_pose(m, t_capture)
+        if self._echo_sub.get_publisher_count() == 0:
+            return
+        with self._echo_cv:
+            if not self._echo_cv.wait_for(lambda: self._echo_t >= t_capture - 1e-6 or self._closing,
+                                          timeout=self.p.emulator.lockstep_timeout_s):
+                self.diag.count("pose_echo_timeouts")
+
+    def _on_pose_echo(self, h) -> None:
+        t = h.stamp.sec + 1e-9 * h.stamp.nanosec
+        with self._echo_cv:
+            if t > self._echo_t:
+                self._echo_t = t
+            self._echo_cv.notify_all()
 
     # ------------------------------------------------------------------ the delta arm (aerial writing)
     def _init_arm(self, ap: SimArmParams, tick_s: float) -> None:
@@ -176,8 +216,24 @@ class SimNode(SafemavNode):
     def _on_arm_command(self, m) -> None:
         if not self.arm.command(list(m.joint_angles_rad)):
             self.diag.count("rejected_arm_commands")
+        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        with self._echo_cv:
+            self._arm_cmd_t = max(self._arm_cmd_t, t)
+            self._echo_cv.notify_all()
+
+    def _wait_arm_command(self, t_tick: float) -> None:
+        """Lockstep (at the start of the next tick): wait until the arm command computed from the state at
+        t_tick is applied, as the emulator waits for the setpoint; at most emulator.lockstep_timeout_s."""
+        with self._echo_cv:
+            if not self._echo_cv.wait_for(lambda: self._arm_cmd_t >= t_tick - _STAMP_TOL_S or self._closing,
+                                          timeout=self.p.emulator.lockstep_timeout_s):
+                self.diag.count("arm_command_timeouts")
 
     def _arm_tick(self, info: TickInfo, stamp) -> None:
+        if self.p.lockstep and not self.p.realtime and self._arm_cmd_t >= info.t - 2.5 * self._arm_dt:
+            # the writing node streams commands computed from each tick's state (stamped with it): the
+            # next tick waits for this tick's one, so the arm moves the same on every machine (issue 18)
+            self.emu.call(lambda t=info.t: self._wait_arm_command(t))
         tr = info.truth
         o = self.arm.step(self._arm_dt, tr.r_WB, tr.q_WB, tr.v_WB, tr.w_B)
         self.plant.set_external_wrench(o.F_W, o.M_B)     # acts during the next tick
@@ -221,6 +277,9 @@ class SimNode(SafemavNode):
         return resp
 
     def close(self) -> None:
+        with self._echo_cv:
+            self._closing = True
+            self._echo_cv.notify_all()
         self.emu.stop()
         self.diag.set("emulator_stats", self.emu.stats)
 

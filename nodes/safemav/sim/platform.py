@@ -103,6 +103,7 @@ class PlatformContact:
         self.d_T = d_T
         self.dyaw = yaw - yaw_T
         S[2] = z_rest
+        S[K.S_DV:K.S_DV + 3] += np.array([v_T[0], v_T[1], 0.0]) - S[3:6]   # the impulse (next IMU sample)
         S[3], S[4], S[5] = v_T[0], v_T[1], 0.0
         S[K.S_W:K.S_W + 3] = 0.0
         self._level(S, yaw)
