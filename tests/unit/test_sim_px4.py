@@ -66,17 +66,47 @@ def test_commander_arming_rules_and_auto_disarm():
     assert not fs.request_arm(12.4, True)[0]
 
 
-def test_offboard_needs_a_stream_faster_than_2hz():
+def test_offboard_is_available_from_one_setpoint_until_com_of_loss_t_as_px4():
+    """PX4 commander (offboard_control_update): each setpoint is a proof of life; OFFBOARD is available
+    from the first one on (MAVSDK's one-setpoint-then-start) and lost COM_OF_LOSS_T after the last."""
     p = Plant()
     fs = FlightStack(p.vehicle)
     st = p.state
-    for t in (0.0, 0.6):                                 # ~1.7 Hz: too slow
-        fs.on_setpoint(Setpoint("attitude", t, q_WB=np.array([0, 0, 0, 1.0]), thrust=0.0))
-    assert not fs.request_mode(0.7, MAIN_OFFBOARD, 0, st)[0]
-    for t in np.arange(1.0, 2.0, 0.1):                   # 10 Hz
-        fs.on_setpoint(Setpoint("attitude", float(t), q_WB=np.array([0, 0, 0, 1.0]), thrust=0.0))
-    assert fs.request_mode(2.0, MAIN_OFFBOARD, 0, st)[0]
-    fs.supervise(2.3, st, True, False, 1.0, 16.0)
+    assert not fs.request_mode(0.0, MAIN_OFFBOARD, 0, st)[0]            # no setpoint ever: denied
+    assert fs.events[-1][1] == "Switching to Offboard denied: no signal"
+    fs.on_setpoint(Setpoint("attitude", 1.0, q_WB=np.array([0, 0, 0, 1.0]), thrust=0.0))
+    assert not fs.request_mode(1.0 + fs.p.offboard_loss_s + 0.01, MAIN_OFFBOARD, 0, st)[0]   # too old
+    assert fs.request_mode(1.0 + fs.p.offboard_loss_s - 0.01, MAIN_OFFBOARD, 0, st)[0]       # one is enough
+    t = 1.0 + fs.p.offboard_loss_s - 0.01
+    fs.supervise(t, st, True, False, 1.0, 16.0)
     assert fs.main_mode == MAIN_OFFBOARD
-    fs.supervise(2.55, st, True, False, 1.0, 16.0)       # 0.55 s since the last setpoint
-    assert fs.main_mode == MAIN_POSCTL and fs.n_offboard_losses == 1
+    fs.on_setpoint(Setpoint("attitude", 1.4, q_WB=np.array([0, 0, 0, 1.0]), thrust=0.0))
+    fs.supervise(1.4 + fs.p.offboard_loss_s, st, True, False, 1.0, 16.0)     # exactly COM_OF_LOSS_T: kept
+    assert fs.main_mode == MAIN_OFFBOARD
+    fs.supervise(1.4 + fs.p.offboard_loss_s + 0.01, st, True, False, 1.0, 16.0)
+    assert fs.main_mode == MAIN_POSCTL and fs.n_offboard_losses == 1     # on the ground: Position
+    # a late, older setpoint does not move the proof of life back
+    fs.on_setpoint(Setpoint("attitude", 3.0, q_WB=np.array([0, 0, 0, 1.0]), thrust=0.0))
+    fs.on_setpoint(Setpoint("attitude", 2.0, q_WB=np.array([0, 0, 0, 1.0]), thrust=0.0))
+    assert fs.t_setpoint == 3.0
+
+
+def test_prearm_checks_say_why_and_block_arming():
+    p = Plant()
+    fs = FlightStack(p.vehicle)
+    st = p.state
+    fs.supervise(0.0, st, True, False, 0.9, 16.0)
+    assert fs.prearm_failures(0.0) == []
+    fs.sensor_failures["gyro"] = "off"                      # MAV_CMD_INJECT_FAILURE gyro off
+    assert fs.prearm_failures(0.0) == [("gyro", "Preflight Fail: Gyro Sensor 0 missing")]
+    ok, why = fs.request_arm(0.0, True)
+    assert not ok and why == "Preflight Fail: Gyro Sensor 0 missing" and not fs.armed
+    assert fs.request_arm(0.0, True, force=True)[0]          # forced (param2 = 21196) arms anyway
+    fs.request_arm(0.1, False)
+    del fs.sensor_failures["gyro"]
+    fs.request_mode(0.2, MAIN_AUTO, SUB_LAND, st)
+    assert [s for s, _ in fs.prearm_failures(0.2)] == ["mode"]
+    fs.request_mode(0.2, MAIN_POSCTL, 0, st)
+    fs.supervise(0.3, st, True, False, 0.05, 14.0)
+    assert fs.prearm_failures(0.3) == [("battery", "Arming denied: battery low")]
+    assert fs.request_arm(0.3, True) == (False, "Arming denied: battery low")

@@ -2,12 +2,19 @@
 
 It speaks MAVLink 2 over UDP like PX4 on a hexarotor (autopilot MAV_AUTOPILOT_PX4, type
 MAV_TYPE_HEXAROTOR, PX4 custom modes) and converts between the plant's ENU/FLU and PX4's NED/FRD.
+Toward third-party ground software (MAVSDK, QGroundControl, MAVProxy) it follows PX4's rules on
+an onboard (companion) link; each rule's PX4 source is listed in this package's README.md.
 
-Sent: HEARTBEAT 1 Hz, HIGHRES_IMU 400 Hz, ATTITUDE_QUATERNION + ATTITUDE 50 Hz,
-LOCAL_POSITION_NED 30 Hz, EXTENDED_SYS_STATE 5 Hz, BATTERY_STATUS and SYS_STATUS 2 Hz,
-COMMAND_ACK, STATUSTEXT on events, PARAM_VALUE, AUTOPILOT_VERSION, TIMESYNC, MISSION_COUNT.
+Sent (PX4's onboard-link stream set, src/modules/mavlink/mavlink_main.cpp; rates in EmulatorParams):
+HEARTBEAT 1 Hz, HIGHRES_IMU 400 Hz, ATTITUDE_QUATERNION + ATTITUDE 50 Hz, LOCAL_POSITION_NED 30 Hz,
+ODOMETRY 30 Hz, GLOBAL_POSITION_INT 50 Hz (flat-earth about the EKF origin home_*), ALTITUDE 10 Hz,
+EXTENDED_SYS_STATE 5 Hz, SYS_STATUS 5 Hz (sensor and pre-arm health bits), BATTERY_STATUS 2 Hz,
+HOME_POSITION 0.5 Hz; SCALED_IMU, RAW_IMU, SCALED_PRESSURE on request (SET_MESSAGE_INTERVAL);
+COMMAND_ACK, STATUSTEXT on events, PARAM_VALUE (PX4's bytewise integer encoding), AUTOPILOT_VERSION,
+MESSAGE_INTERVAL, TIMESYNC, MISSION_COUNT.
 Accepted: COMMAND_LONG and COMMAND_INT (every one ACKed; NaN parameters are PX4's "not set"; ARM_DISARM, DO_SET_MODE, NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH,
-SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES), SET_MODE,
+SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES,
+INJECT_FAILURE of gyro/accel/mag/baro with SYS_FAILURE_EN = 1), SET_MODE,
 SET_ATTITUDE_TARGET (PX4 attitude → rate control + mixer at 250 Hz), SET_ACTUATOR_CONTROL_TARGET
 (group 0, controls[0..5] = pass-through motor commands in [-1, 1]), SET_POSITION_TARGET_LOCAL_NED,
 MANUAL_CONTROL, PARAM_*, TIMESYNC, MISSION_REQUEST_LIST.  Garbage datagrams are counted, ignored.
@@ -16,6 +23,9 @@ Time: lockstep (default) advances the plant in control ticks (10 ms) and, while 
 OFFBOARD, only starts the next tick once a new setpoint message arrived since the last tick or
 ``lockstep_timeout_s`` of wall time passed (counted in ``stats['lockstep_timeouts']``); otherwise
 it free-runs, at most ``max_speed_factor`` x real time.  ``realtime`` follows the wall clock.
+A setpoint stamp counts as a sim-clock stamp only within ``sim_stamp_window_s`` of the sim clock:
+other peers stamp with their own clocks (MAVSDK: the host's steady clock, in ms even in
+SET_ACTUATOR_CONTROL_TARGET.time_usec) and are treated as unstamped.
 ``on_tick(TickInfo)`` is called after every tick (the sim node publishes /clock, mocap, truth).
 """
 from __future__ import annotations
@@ -28,6 +38,7 @@ import os
 import queue
 import select
 import socket
+import struct
 import sys
 import threading
 import time
@@ -84,10 +95,23 @@ class EmulatorParams:
     compid: int = param(1, gt=0, hi=255)
     imu_rate_hz: float = param(400.0, gt=0, hi=1000, unit="Hz")
     attitude_rate_hz: float = param(50.0, gt=0, hi=400, unit="Hz")
-    position_rate_hz: float = param(30.0, gt=0, hi=400, unit="Hz")
-    battery_rate_hz: float = param(2.0, gt=0, hi=50, unit="Hz")
-    ext_state_rate_hz: float = param(5.0, gt=0, hi=50, unit="Hz")
+    position_rate_hz: float = param(30.0, gt=0, hi=400, unit="Hz", doc="LOCAL_POSITION_NED (PX4 onboard: 30)")
+    odometry_rate_hz: float = param(30.0, lo=0, hi=400, unit="Hz", doc="ODOMETRY (PX4 onboard: 30; 0 = off)")
+    global_position_rate_hz: float = param(50.0, lo=0, hi=400, unit="Hz",
+                                           doc="GLOBAL_POSITION_INT (PX4 onboard: 50; 0 = off)")
+    altitude_rate_hz: float = param(10.0, lo=0, hi=100, unit="Hz", doc="ALTITUDE (PX4 onboard: 10; 0 = off)")
+    battery_rate_hz: float = param(2.0, gt=0, hi=50, unit="Hz",
+                                   doc="BATTERY_STATUS (PX4 onboard: 0.5; 2 for the MAVLink node's voltage filter)")
+    sys_status_rate_hz: float = param(5.0, gt=0, hi=50, unit="Hz", doc="SYS_STATUS (PX4 onboard: 5)")
+    ext_state_rate_hz: float = param(5.0, gt=0, hi=50, unit="Hz", doc="EXTENDED_SYS_STATE (PX4 onboard: 5)")
+    home_rate_hz: float = param(0.5, lo=0, hi=10, unit="Hz", doc="HOME_POSITION (PX4 onboard: 0.5; 0 = off)")
     heartbeat_rate_hz: float = param(1.0, gt=0, hi=10, unit="Hz")
+    home_lat_deg: float = param(47.397742, lo=-90, hi=90, unit="deg",
+                                doc="EKF origin = home at the plant's origin (PX4 SITL's default home)")
+    home_lon_deg: float = param(8.545594, lo=-180, hi=180, unit="deg")
+    home_alt_m: float = param(488.0, lo=-500, hi=9000, unit="m", doc="AMSL")
+    sim_stamp_window_s: float = param(1.0, gt=0, hi=60, unit="s",
+                                      doc="setpoint stamps further than this from the sim clock are a peer's own clock")
     max_peers: int = param(8, gt=0, hi=64)
     px4: Px4Params = section(Px4Params)
 
@@ -111,10 +135,34 @@ class TickInfo:
 _SETPOINT_IDS = {mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET,
                  mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED}
 
-_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-            | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_AHRS
-            | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY)
+# SYS_STATUS onboard_control_sensors_*: what a PixRacer with motion capture has (no GPS, no RC), and
+# PX4's pre-arm summary bit (MAV_SYS_STATUS_PREARM_CHECK: healthy = arming would be accepted;
+# PX4 src/modules/mavlink/streams/SYS_STATUS.hpp from the commander's health report)
+_SENSOR_BITS = {"gyro": mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO, "accel": mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+                "mag": mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG, "baro": mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
+                "attitude": mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION,
+                "ahrs": mavlink.MAV_SYS_STATUS_AHRS, "vision": mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION,
+                "motors": mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS, "battery": mavlink.MAV_SYS_STATUS_SENSOR_BATTERY,
+                "mode": mavlink.MAV_SYS_STATUS_PREARM_CHECK}
+_SENSORS = 0
+for _bit in _SENSOR_BITS.values():
+    _SENSORS |= _bit
+_FAILURE_UNITS = {mavlink.FAILURE_UNIT_SENSOR_GYRO: "gyro", mavlink.FAILURE_UNIT_SENSOR_ACCEL: "accel",
+                  mavlink.FAILURE_UNIT_SENSOR_MAG: "mag", mavlink.FAILURE_UNIT_SENSOR_BARO: "baro"}
+_FAILURE_TYPES = {mavlink.FAILURE_TYPE_OFF: "off", mavlink.FAILURE_TYPE_STUCK: "stuck",
+                  mavlink.FAILURE_TYPE_GARBAGE: "garbage", mavlink.FAILURE_TYPE_WRONG: "wrong",
+                  mavlink.FAILURE_TYPE_SLOW: "slow", mavlink.FAILURE_TYPE_DELAYED: "delayed",
+                  mavlink.FAILURE_TYPE_INTERMITTENT: "intermittent"}
+_STREAM_KEYS = {mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: "imu", mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: "attq",
+                mavlink.MAVLINK_MSG_ID_ATTITUDE: "att", mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "pos",
+                mavlink.MAVLINK_MSG_ID_ODOMETRY: "odom", mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: "gpos",
+                mavlink.MAVLINK_MSG_ID_ALTITUDE: "alt", mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "ext",
+                mavlink.MAVLINK_MSG_ID_SYS_STATUS: "sys", mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: "bat",
+                mavlink.MAVLINK_MSG_ID_HOME_POSITION: "home", mavlink.MAVLINK_MSG_ID_HEARTBEAT: "hb",
+                mavlink.MAVLINK_MSG_ID_SCALED_IMU: "simu", mavlink.MAVLINK_MSG_ID_RAW_IMU: "rimu",
+                mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE: "press"}
+_EARTH_R = 6371000.0   # m, spherical earth for the flat-earth geodetic conversion (PX4 map_projection)
 
 
 class _Writer:
@@ -162,19 +210,52 @@ class Px4Emulator:
         self._steps_per_tick = int(round(self.p.tick_s / self.p.plant_dt_s))
         self._step_i = 0
         t = plant.t
-        self._next = {"imu": t, "att": t, "pos": t, "bat": t, "ext": t, "hb": t}
-        self._rates = {"imu": self.p.imu_rate_hz, "att": self.p.attitude_rate_hz, "pos": self.p.position_rate_hz,
-                       "bat": self.p.battery_rate_hz, "ext": self.p.ext_state_rate_hz, "hb": self.p.heartbeat_rate_hz}
+        p = self.p
+        self._default_rates = {"imu": p.imu_rate_hz, "attq": p.attitude_rate_hz, "att": p.attitude_rate_hz,
+                               "pos": p.position_rate_hz, "odom": p.odometry_rate_hz,
+                               "gpos": p.global_position_rate_hz, "alt": p.altitude_rate_hz,
+                               "ext": p.ext_state_rate_hz, "sys": p.sys_status_rate_hz, "bat": p.battery_rate_hz,
+                               "home": p.home_rate_hz, "hb": p.heartbeat_rate_hz,
+                               "simu": 0.0, "rimu": 0.0, "press": 0.0}   # off on PX4's onboard link
+        self._rates = dict(self._default_rates)
+        self._next = {k: t for k in self._rates}
+        self._senders = {"attq": self._send_attitude_quaternion, "att": self._send_attitude,
+                         "pos": self._send_position, "odom": self._send_odometry, "gpos": self._send_global_position,
+                         "alt": self._send_altitude, "ext": self._send_ext_state, "sys": self._send_sys_status,
+                         "bat": self._send_battery, "home": self._send_home, "hb": self._send_heartbeat,
+                         "simu": self._send_scaled_imu, "rimu": self._send_raw_imu, "press": self._send_pressure}
         self._imu_clock = Periodic(self._rates["imu"], t)
+        self._imu_last = None             # (t, ImuSample) of the last HIGHRES_IMU: SCALED/RAW_IMU repeat it
+        self._home_r = np.array(plant.state.r_WB, dtype=float)    # ENU, set again at arming (PX4 does)
         self._last_hb_wall = 0.0
         self._mocap_seq = 0
-        self._params = {"MAV_TYPE": (13.0, mavlink.MAV_PARAM_TYPE_INT32),
-                        "SYS_AUTOSTART": (6001.0, mavlink.MAV_PARAM_TYPE_INT32),
-                        "COM_OF_LOSS_T": (self.p.px4.offboard_loss_s, mavlink.MAV_PARAM_TYPE_REAL32),
-                        "COM_OBL_ACT": (1.0, mavlink.MAV_PARAM_TYPE_INT32),
-                        "MPC_XY_P": (self.p.px4.pos_p[0], mavlink.MAV_PARAM_TYPE_REAL32),
-                        "MPC_Z_P": (self.p.px4.pos_p[2], mavlink.MAV_PARAM_TYPE_REAL32),
-                        "MIS_TAKEOFF_ALT": (self.p.px4.takeoff_alt_m, mavlink.MAV_PARAM_TYPE_REAL32)}
+        I32, F32 = mavlink.MAV_PARAM_TYPE_INT32, mavlink.MAV_PARAM_TYPE_REAL32
+        px = p.px4
+        # PX4 parameters ground software reads (README.md, "Parameters"); values are what this vehicle does
+        self._params = {"MAV_TYPE": (13.0, I32), "MAV_SYS_ID": (float(p.sysid), I32),
+                        "SYS_AUTOSTART": (6001.0, I32), "SYS_FAILURE_EN": (0.0, I32),
+                        "COM_RC_IN_MODE": (1.0, I32),            # joystick (MANUAL_CONTROL) only: no RC receiver
+                        "COM_OF_LOSS_T": (px.offboard_loss_s, F32),
+                        "COM_OBL_ACT": (0.0, I32),               # offboard loss in the air: Land
+                        "COM_OBL_RC_ACT": (0.0, I32),
+                        "COM_DISARM_LAND": (px.disarm_land_s, F32), "COM_DISARM_PRFLT": (px.disarm_preflight_s, F32),
+                        "COM_ARM_WO_GPS": (1.0, I32), "COM_LOW_BAT_ACT": (0.0, I32),
+                        "NAV_DLL_ACT": (0.0, I32), "NAV_RCL_ACT": (0.0, I32),
+                        "BAT1_N_CELLS": (float(getattr(plant.battery(), "cells", 4)), I32),
+                        "BAT1_V_CHARGED": (4.2, F32), "BAT1_V_EMPTY": (3.5, F32),
+                        "CAL_ACC0_ID": (1.0, I32), "CAL_GYRO0_ID": (1.0, I32), "CAL_MAG0_ID": (1.0, I32),
+                        "SENS_BOARD_ROT": (0.0, I32),
+                        "RC_MAP_ROLL": (0.0, I32), "RC_MAP_PITCH": (0.0, I32), "RC_MAP_YAW": (0.0, I32),
+                        "RC_MAP_THROTTLE": (0.0, I32), "RC_MAP_FLTMODE": (0.0, I32),
+                        "MIS_TAKEOFF_ALT": (px.takeoff_alt_m, F32), "RTL_RETURN_ALT": (px.takeoff_alt_m, F32),
+                        "RTL_DESCEND_ALT": (px.takeoff_alt_m, F32), "GF_ACTION": (0.0, I32),
+                        "MPC_XY_CRUISE": (px.vel_max_xy, F32), "MPC_XY_VEL_MAX": (px.vel_max_xy, F32),
+                        "MPC_Z_VEL_MAX_UP": (px.vel_max_up, F32), "MPC_Z_VEL_MAX_DN": (px.vel_max_down, F32),
+                        "MPC_TKO_SPEED": (px.takeoff_speed, F32), "MPC_LAND_SPEED": (px.land_speed, F32),
+                        "MPC_TILTMAX_AIR": (math.degrees(px.tilt_max_rad), F32),
+                        "MPC_XY_P": (px.pos_p[0], F32), "MPC_Z_P": (px.pos_p[2], F32),
+                        "MC_ROLL_P": (px.att_p[0], F32), "MC_PITCH_P": (px.att_p[1], F32),
+                        "MC_YAW_P": (px.att_p[2], F32)}
         self._ops: queue.Queue = queue.Queue()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -339,22 +420,13 @@ class Px4Emulator:
             self.statustext(sev, text)
 
     def _periodic(self, t: float):
+        """The streams of PX4's onboard link at their rates (sim time; at most one of each per tick)."""
         nx, rt = self._next, self._rates
-        if t + 1e-9 >= nx["hb"]:
-            self._send_heartbeat()
-            nx["hb"] = t + 1.0 / rt["hb"]
-        if t + 1e-9 >= nx["att"]:
-            self._send_attitude(t)
-            nx["att"] = max(nx["att"] + 1.0 / rt["att"], t)
-        if t + 1e-9 >= nx["pos"]:
-            self._send_position(t)
-            nx["pos"] = max(nx["pos"] + 1.0 / rt["pos"], t)
-        if t + 1e-9 >= nx["ext"]:
-            self._send_ext_state()
-            nx["ext"] = t + 1.0 / rt["ext"]
-        if t + 1e-9 >= nx["bat"]:
-            self._send_battery()
-            nx["bat"] = t + 1.0 / rt["bat"]
+        for key, send in self._senders.items():
+            rate = rt[key]
+            if rate > 0.0 and t + 1e-9 >= nx[key]:
+                send(t)
+                nx[key] = max(nx[key] + 1.0 / rate, t)
 
     # ------------------------------------------------------------------ sending
     def _send_raw(self, buf: bytes) -> None:
@@ -372,7 +444,7 @@ class Px4Emulator:
         if now - self._last_hb_wall >= 1.0:
             self._send_heartbeat()
 
-    def _send_heartbeat(self):
+    def _send_heartbeat(self, t: float | None = None):
         self._last_hb_wall = time.monotonic()
         fcu = self.fcu
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
@@ -400,16 +472,45 @@ class Px4Emulator:
         h = float(st[2])
         p_hpa = 1013.25 * (1.0 - 2.25577e-5 * h) ** 5.25588
         self._tx.highres_imu_send(int(t * 1e6), *acc, *gyr, *mag_B, p_hpa, 0.0, h, 25.0, 0x1FFF, 0)
+        self._imu_last = (t, acc, gyr, mag_B, p_hpa)
         trace.record("emulator/imu_sent", int(t * 1e6) * 1000)
+
+    def _imu_sample(self, t: float):
+        """The last HIGHRES_IMU sample (FRD: m/s^2, rad/s, gauss, hPa); SCALED/RAW_IMU repeat it (no
+        second draw from the IMU noise: the HIGHRES_IMU stream stays the same with them on)."""
+        if self._imu_last is None:
+            return t, np.array([0.0, 0.0, -9.81]), np.zeros(3), np.zeros(3), 1013.25
+        return self._imu_last
+
+    def _send_scaled_imu(self, t: float):
+        ts, acc, gyr, mag, _ = self._imu_sample(t)
+        i16 = lambda v, k: [int(np.clip(round(x * k), -32767, 32767)) for x in v]   # noqa: E731
+        self._tx.scaled_imu_send(int(ts * 1e3), *i16(acc / 9.80665, 1000.0), *i16(gyr, 1000.0),   # mG, mrad/s
+                                 *i16(mag, 1000.0), 2500)                                     # mgauss, cdegC
+
+    def _send_raw_imu(self, t: float):
+        # PX4 has no RAW_IMU stream: the emulator's "raw" units are SCALED_IMU's (mG, mrad/s, mgauss)
+        ts, acc, gyr, mag, _ = self._imu_sample(t)
+        i16 = lambda v, k: [int(np.clip(round(x * k), -32767, 32767)) for x in v]   # noqa: E731
+        self._tx.raw_imu_send(int(ts * 1e6), *i16(acc / 9.80665, 1000.0), *i16(gyr, 1000.0),
+                              *i16(mag, 1000.0), 0, 2500)
+
+    def _send_pressure(self, t: float):
+        ts, _, _, _, p_hpa = self._imu_sample(t)
+        self._tx.scaled_pressure_send(int(ts * 1e3), p_hpa, 0.0, 2500)
+
+    def _send_attitude_quaternion(self, t: float):
+        st = self.plant.state
+        q = q_enu_flu_to_ned_frd(st.q_WB)
+        w = st.w_B * _FRD
+        self._tx.attitude_quaternion_send(int(t * 1e3), q[3], q[0], q[1], q[2], *w, [0.0, 0.0, 0.0, 0.0])
 
     def _send_attitude(self, t: float):
         st = self.plant.state
         q = q_enu_flu_to_ned_frd(st.q_WB)
         w = st.w_B * _FRD
-        ms = int(t * 1e3)
-        self._tx.attitude_quaternion_send(ms, q[3], q[0], q[1], q[2], *w, [0.0, 0.0, 0.0, 0.0])
         roll, pitch, yaw = quat.to_euler(q)
-        self._tx.attitude_send(ms, roll, pitch, yaw, *w)
+        self._tx.attitude_send(int(t * 1e3), roll, pitch, yaw, *w)
 
     def _send_position(self, t: float):
         st = self.plant.state
@@ -417,7 +518,45 @@ class Px4Emulator:
         v = enu_to_ned(st.v_WB)
         self._tx.local_position_ned_send(int(t * 1e3), *r, *v)
 
-    def _send_ext_state(self):
+    def _send_odometry(self, t: float):
+        """As PX4's ODOMETRY stream (src/modules/mavlink/streams/ODOMETRY.hpp): frame LOCAL_NED, child
+        BODY_FRD, the velocity in the body frame, covariances unknown (NaN), estimator AUTOPILOT."""
+        st = self.plant.state
+        q = q_enu_flu_to_ned_frd(st.q_WB)
+        v_B = (quat.to_matrix(st.q_WB).T @ np.asarray(st.v_WB)) * _FRD
+        nan21 = [float("nan")] * 21
+        self._tx.odometry_send(int(t * 1e6), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                               *enu_to_ned(st.r_WB), [q[3], q[0], q[1], q[2]], *v_B, *(st.w_B * _FRD),
+                               nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
+
+    def _geodetic(self, r_W) -> tuple[int, int, int]:
+        """(lat degE7, lon degE7, alt mm AMSL) of an ENU point about the EKF origin (flat earth)."""
+        p = self.p
+        lat = p.home_lat_deg + math.degrees(r_W[1] / _EARTH_R)
+        lon = p.home_lon_deg + math.degrees(r_W[0] / (_EARTH_R * math.cos(math.radians(p.home_lat_deg))))
+        return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((p.home_alt_m + r_W[2]) * 1000))
+
+    def _send_global_position(self, t: float):
+        st = self.plant.state
+        lat, lon, alt = self._geodetic(st.r_WB)
+        v = enu_to_ned(st.v_WB)
+        hdg = int(round(math.degrees(quat.to_euler(q_enu_flu_to_ned_frd(st.q_WB))[2]) * 100)) % 36000
+        cms = [int(np.clip(round(x * 100), -32767, 32767)) for x in v]
+        self._tx.global_position_int_send(int(t * 1e3), lat, lon, alt,
+                                          int(round((st.r_WB[2] - self._home_r[2]) * 1000)), *cms, hdg)
+
+    def _send_altitude(self, t: float):
+        z = float(self.plant.state.r_WB[2])
+        self._tx.altitude_send(int(t * 1e6), z, self.p.home_alt_m + z, z, z - self._home_r[2],
+                               float("nan"), float("nan"))
+
+    def _send_home(self, t: float | None = None):
+        lat, lon, alt = self._geodetic(self._home_r)
+        x, y, z = enu_to_ned(self._home_r)
+        self._tx.home_position_send(lat, lon, alt, x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+                                    int(self.plant.t * 1e6))
+
+    def _send_ext_state(self, t: float | None = None):
         fcu = self.fcu
         if self.plant.state.on_ground:
             ls = mavlink.MAV_LANDED_STATE_ON_GROUND
@@ -427,7 +566,7 @@ class Px4Emulator:
             ls = mavlink.MAV_LANDED_STATE_IN_AIR
         self._tx.extended_sys_state_send(mavlink.MAV_VTOL_STATE_MC, ls)
 
-    def _send_battery(self):
+    def _send_battery(self, t: float | None = None):
         b = self.plant.battery()
         cells = [65535] * 10
         for i in range(min(b.cells, 10)):
@@ -437,9 +576,23 @@ class Px4Emulator:
         energy_hj = int(b.consumed_mah * 3.6 * b.ocv_v / 100)
         self._tx.battery_status_send(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500,
                                      cells, cur, int(b.consumed_mah), energy_hj, rem)
+
+    def prearm_failures(self) -> list[tuple[str, str]]:
+        """The flight stack's failing pre-arm checks now: (sensor, reason); [] = arming accepted."""
+        return self.fcu.prearm_failures(self.plant.t)
+
+    def _send_sys_status(self, t: float | None = None):
+        """SYS_STATUS as PX4 fills it: present = enabled = what the vehicle has; a failing pre-arm check
+        clears its sensor's health bit and MAV_SYS_STATUS_PREARM_CHECK (MAVSDK: health.is_armable)."""
+        b = self.plant.battery()
         health = _SENSORS
-        if b.remaining < self.p.px4.battery_min_remaining:
-            health &= ~mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+        fails = self.fcu.prearm_failures(self.plant.t)
+        for sensor, _ in fails:
+            health &= ~_SENSOR_BITS[sensor]
+        if fails:
+            health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        cur = int(np.clip(round(b.current_a * 100), -32768, 32767))
+        rem = int(np.clip(round(b.remaining * 100), 0, 100))
         mv = int(np.clip(round(b.voltage_v * 1000), 0, 65535))
         self._tx.sys_status_send(_SENSORS, _SENSORS, health, 300, mv, cur, rem, 0,
                                  min(self.stats["garbage"], 65535), 0, 0, 0, 0)
@@ -524,6 +677,9 @@ class Px4Emulator:
             # not count.  Peers that send no stamp (0) release the tick as before.
             stamp = (m.time_usec * 1e-6 if mid == mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
                      else m.time_boot_ms * 1e-3)
+            if stamp > 0.0 and abs(stamp - self._t_tick_end) > self.p.sim_stamp_window_s:
+                stamp = 0.0     # the peer's own clock (MAVSDK: host steady clock), not the sim's: unstamped
+                self.stats["foreign_stamps"] = self.stats.get("foreign_stamps", 0) + 1
             if stamp > 0.0:
                 self._stamped_stream = True
                 if trace.enabled():
@@ -565,14 +721,23 @@ class Px4Emulator:
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_SET:
             name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="ignore")
             name = name.rstrip("\x00")
-            if name in self._params and math.isfinite(m.param_value):
-                self._params[name] = (float(m.param_value), self._params[name][1])
+            if name in self._params:
+                typ = self._params[name][1]
+                if typ == mavlink.MAV_PARAM_TYPE_INT32:       # bytewise, as PX4 (the peer's type is ours)
+                    value = float(struct.unpack("<i", struct.pack("<f", m.param_value))[0])
+                else:
+                    value = float(m.param_value)
+                if math.isfinite(value):
+                    self._params[name] = (value, typ)
                 self._send_param(name, list(self._params).index(name))
         elif mid == mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
             self._tx.mission_count_send(m.get_srcSystem(), m.get_srcComponent(), 0)
 
     def _send_param(self, name: str, index: int):
+        """PARAM_VALUE as PX4 sends it: an INT32's bytes in the float field (bytewise encoding)."""
         v, typ = self._params[name]
+        if typ == mavlink.MAV_PARAM_TYPE_INT32:
+            v = struct.unpack("<f", struct.pack("<i", int(v)))[0]
         self._tx.param_value_send(name.encode(), v, typ, len(self._params), index)
 
     def _command_acked(self, cmd: int, prm: list, src_sys: int, src_comp: int):
@@ -593,9 +758,12 @@ class Px4Emulator:
             return prm[i] if math.isfinite(prm[i]) else default
         ACC, DEN, UNS = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_UNSUPPORTED
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            was_armed = fcu.armed
             ok, why = fcu.request_arm(t, num(0) > 0.5, force=int(num(1)) == FORCE_MAGIC)
             if not ok:
                 self.statustext(mavlink.MAV_SEVERITY_CRITICAL, why)
+            elif fcu.armed and not was_armed:      # PX4 sets home at arming
+                self._home_r = np.array(st.r_WB, dtype=float)
             self._ack(cmd, ACC if ok else DEN, src_sys, src_comp)
             self._flush_events()
             self._send_heartbeat()
@@ -618,39 +786,72 @@ class Px4Emulator:
             self._ack(cmd, ACC if ok else DEN, src_sys, src_comp)
             self._flush_events()
         elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            key = {mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: "imu", mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: "att",
-                   mavlink.MAVLINK_MSG_ID_ATTITUDE: "att", mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "pos",
-                   mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: "bat", mavlink.MAVLINK_MSG_ID_SYS_STATUS: "bat",
-                   mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "ext"}.get(int(num(0, -1)))
-            if key is None or num(1) == 0:
-                self._ack(cmd, ACC if key else UNS, src_sys, src_comp)
+            # param2: interval in us; 0 = the stream's default rate, -1 = off (MAVLink message interval
+            # protocol, as PX4's mavlink_receiver set_message_interval)
+            key = _STREAM_KEYS.get(int(num(0, -1)))
+            if key is None or not math.isfinite(prm[1]):
+                self._ack(cmd, UNS if key is None else DEN, src_sys, src_comp)
                 return
-            if num(1) < 0:
-                self._rates[key] = 1e-6
+            if prm[1] == 0:
+                rate = self._default_rates[key]
+            elif prm[1] < 0:
+                rate = 0.0
             else:
-                self._rates[key] = float(np.clip(1e6 / num(1), 0.1, 1000.0))
+                rate = float(np.clip(1e6 / prm[1], 0.1, 1000.0))
+            self._rates[key] = rate
             self._next[key] = t
             if key == "imu":
-                self._imu_clock.reset(self._rates["imu"], t)
+                self._imu_clock.reset(rate if rate > 0 else 1e-6, t)
             self._ack(cmd, ACC, src_sys, src_comp)
+        elif cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            msg_id = int(num(0, -1))
+            key = _STREAM_KEYS.get(msg_id)
+            if key is None:
+                self._ack(cmd, UNS, src_sys, src_comp)
+                return
+            rate = self._rates[key]
+            self._ack(cmd, ACC, src_sys, src_comp)
+            self._tx.message_interval_send(msg_id, int(round(1e6 / rate)) if rate > 0 else -1)
         elif cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             want = int(num(0, -1)) if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE else mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
-            senders = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._send_version,
-                       mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._send_heartbeat,
-                       mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: self._send_battery,
-                       mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._send_ext_state}
-            if want in senders:
+            key = _STREAM_KEYS.get(want)
+            if want == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 self._ack(cmd, ACC, src_sys, src_comp)
-                senders[want]()
+                self._send_version()
+            elif key is not None and key != "imu":
+                self._ack(cmd, ACC, src_sys, src_comp)
+                self._senders[key](t)
             else:
                 self._ack(cmd, UNS, src_sys, src_comp)
+        elif cmd == mavlink.MAV_CMD_INJECT_FAILURE:
+            # PX4 failure injection (docs: "System Failure Injection"; needs SYS_FAILURE_EN = 1, else
+            # DENIED): a sensor switched off fails its pre-arm check and clears its SYS_STATUS health bit
+            unit, ftype = int(num(0, -1)), int(num(1, -1))
+            if self._params["SYS_FAILURE_EN"][0] != 1:
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, "Failure injection disabled (SYS_FAILURE_EN)")
+                self._ack(cmd, DEN, src_sys, src_comp)
+            elif unit not in _FAILURE_UNITS or (ftype != mavlink.FAILURE_TYPE_OK and ftype not in _FAILURE_TYPES):
+                self._ack(cmd, UNS, src_sys, src_comp)
+            else:
+                sensor = _FAILURE_UNITS[unit]
+                if ftype == mavlink.FAILURE_TYPE_OK:
+                    fcu.sensor_failures.pop(sensor, None)
+                else:
+                    fcu.sensor_failures[sensor] = _FAILURE_TYPES[ftype]
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Failure injection: {sensor} "
+                                f"{'ok' if ftype == mavlink.FAILURE_TYPE_OK else _FAILURE_TYPES[ftype]}")
+                self._ack(cmd, ACC, src_sys, src_comp)
+                self._send_sys_status()
         else:
             self._ack(cmd, UNS, src_sys, src_comp)
 
     def _send_version(self):
+        # PX4's capabilities (src/modules/mavlink/streams/AUTOPILOT_VERSION.hpp) without FTP and missions
         caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ACTUATOR_TARGET
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
         v = (1 << 24) | (13 << 16) | (3 << 8) | 255   # "1.13.3 release": the last PX4 with actuator targets
         self._tx.autopilot_version_send(caps, v, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0011, 1)
 
@@ -773,7 +974,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--vehicle", default=None, help="vehicle parameter file (params/vehicles/*.yaml)")
     ap.add_argument("--realtime", action="store_true", help="follow the wall clock")
     ap.add_argument("--no-lockstep", action="store_true", help="free-run even in OFFBOARD")
-    ap.add_argument("--speed-factor", type=float, default=10.0, help="free-run limit x real time (0 = none)")
+    ap.add_argument("--speed-factor", type=float, default=1.0,
+                    help="free-run limit x real time (0 = none); 1 as PX4 SITL: peers stream in wall time and "
+                         "PX4's offboard timeout (COM_OF_LOSS_T) counts sim time")
     ap.add_argument("--duration", type=float, default=None, help="stop after this sim time (s)")
     ap.add_argument("--seed", type=int, default=None)
     a = ap.parse_args(argv)

@@ -1,9 +1,14 @@
 """A PX4-like flight stack for the emulated PixRacer (pure: no sockets, no clock, no threads).
 
-Commander (arming rules, modes, offboard rules and failsafe), a position controller (POSCTL /
-AUTO hold, take-off, land), attitude P → rate PI control, and a PX4-style mixer in command space
-(normalised thrust 0..1 maps to motor commands as on PX4 with THR_MDL_FAC = 0, so the hover
-command depends on battery voltage, as in thesis Fig 3.4).
+Commander (arming rules with PX4's pre-arm checks, modes, offboard rules and failsafe), a position
+controller (POSCTL / AUTO hold, take-off, land), attitude P → rate PI control, and a PX4-style mixer
+in command space (normalised thrust 0..1 maps to motor commands as on PX4 with THR_MDL_FAC = 0, so
+the hover command depends on battery voltage, as in thesis Fig 3.4).
+
+Offboard as PX4's commander (src/modules/commander/Commander.cpp, offboard_control_update): every
+setpoint message is a proof of life; OFFBOARD is available from the first one on and lost
+COM_OF_LOSS_T after the last one (a hysteresis from true to false only), so one setpoint then a mode
+switch is enough (MAVSDK's offboard.start()).  Which rule comes from where: README.md of this package.
 
 Everything here is in ENU/FLU; the MAVLink side (:mod:`safemav.sim.emulator`) converts from
 PX4's NED/FRD before calling in.  Time is the simulation time passed in by the caller.
@@ -70,8 +75,9 @@ class Px4Params:
     takeoff_alt_m: float = param(2.5, gt=0.2, hi=100, unit="m", doc="MIS_TAKEOFF_ALT")
     land_speed: float = param(0.7, gt=0.05, hi=5, unit="m/s", doc="MPC_LAND_SPEED")
     idle_command: float = param(0.08, lo=0, hi=0.3, doc="normalised motor command when armed (PWM_MIN)")
-    offboard_min_rate_hz: float = param(2.0, gt=0, hi=100, doc="OFFBOARD needs a setpoint stream above this")
-    offboard_loss_s: float = param(0.5, gt=0, hi=10, unit="s", doc="COM_OF_LOSS_T; then land (COM_OBL_ACT)")
+    offboard_loss_s: float = param(0.5, gt=0, hi=10, unit="s",
+                                   doc="COM_OF_LOSS_T (PX4 default 1.0): OFFBOARD is lost this long after the "
+                                       "last setpoint; then land in the air (COM_OBL_ACT 0), Position on the ground")
     disarm_land_s: float = param(2.0, lo=0, hi=60, unit="s", doc="COM_DISARM_LAND (0 = off)")
     disarm_preflight_s: float = param(10.0, lo=0, hi=600, unit="s", doc="COM_DISARM_PRFLT (0 = off)")
     battery_min_remaining: float = param(0.15, lo=0, hi=1, doc="arming needs this state of charge")
@@ -105,7 +111,8 @@ class FlightStack:
         self.main_mode, self.sub_mode = MAIN_POSCTL, 0
         self.events: list[tuple[int, str]] = []
         self.setpoint: Setpoint | None = None
-        self._sp_times: list[float] = []
+        self.t_setpoint = -math.inf          # sim time of the last setpoint (offboard proof of life)
+        self.sensor_failures: dict[str, str] = {}   # injected (MAV_CMD_INJECT_FAILURE): sensor -> failure type
         self.hold_r: np.ndarray | None = None
         self.hold_yaw = 0.0
         self.manual = np.array([0.0, 0.0, 500.0, 0.0])   # MANUAL_CONTROL x, y, z, r
@@ -140,18 +147,36 @@ class FlightStack:
         self._vel_prev = None
 
     def offboard_stream_ok(self, t: float) -> bool:
-        ts = [x for x in self._sp_times if t - x <= 1.0]
-        self._sp_times = ts
-        if not ts or t - ts[-1] > self.p.offboard_loss_s:
-            return False
-        return len(ts) > self.p.offboard_min_rate_hz
+        """PX4's offboard_control_signal_lost, negated: a setpoint within COM_OF_LOSS_T (sim time)."""
+        return t - self.t_setpoint <= self.p.offboard_loss_s
+
+    def prearm_failures(self, t: float) -> list[tuple[str, str]]:
+        """Failing pre-arm checks as (SYS_STATUS sensor, PX4's reason), [] when arming would be accepted.
+
+        The subset of PX4's health and arming checks this vehicle can fail (PX4 1.13
+        src/modules/commander/Arming/PreFlightCheck/checks/*.cpp, 1.14+
+        src/modules/commander/HealthAndArmingChecks/checks/*.cpp): sensors switched off by failure
+        injection (gyro, accel, mag, baro), battery below the arming minimum, a detected crash, a mode
+        that cannot be armed in, OFFBOARD without an offboard signal."""
+        out = []
+        for sensor, what in (("gyro", "Gyro Sensor 0 missing"), ("accel", "Accel Sensor 0 missing"),
+                             ("mag", "Compass Sensor 0 missing"), ("baro", "Barometer 0 missing")):
+            if sensor in self.sensor_failures:
+                out.append((sensor, "Preflight Fail: " + what))
+        if self.battery_remaining < self.p.battery_min_remaining:
+            out.append(("battery", "Arming denied: battery low"))
+        if self.crashed:
+            out.append(("attitude", "Arming denied: crash detected"))
+        if (self.main_mode, self.sub_mode) == (MAIN_AUTO, SUB_LAND):
+            out.append(("mode", "Arming denied: not in armable mode"))
+        if self.main_mode == MAIN_OFFBOARD and not self.offboard_stream_ok(t):
+            out.append(("mode", "Arming denied: no offboard signal"))
+        return out
 
     # ------------------------------------------------------------------ inputs
     def on_setpoint(self, sp: Setpoint) -> None:
         self.setpoint = sp
-        self._sp_times.append(sp.t)
-        if len(self._sp_times) > 400:
-            self._sp_times = self._sp_times[-200:]
+        self.t_setpoint = max(self.t_setpoint, sp.t)
 
     def on_manual(self, t: float, x: float, y: float, z: float, r: float) -> None:
         self.manual = np.array([x, y, z, r], dtype=float)
@@ -164,14 +189,9 @@ class FlightStack:
             if not force:
                 if not self.landed:
                     return False, "Arming denied: not landed"
-                if self.crashed:
-                    return False, "Arming denied: crash detected"
-                if self.battery_remaining < self.p.battery_min_remaining:
-                    return False, "Arming denied: battery low"
-                if self.main_mode == MAIN_OFFBOARD and not self.offboard_stream_ok(t):
-                    return False, "Arming denied: no offboard signal"
-                if (self.main_mode, self.sub_mode) == (MAIN_AUTO, SUB_LAND):
-                    return False, "Arming denied: not in armable mode"
+                fails = self.prearm_failures(t)
+                if fails:
+                    return False, fails[0][1]
             self.armed = True
             self.t_armed = t
             self.was_airborne = False
