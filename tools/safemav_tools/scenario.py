@@ -96,7 +96,7 @@ def run_scenario(args) -> int:
             auto += [f"sim.seed={args.seed}", f"sim.lockstep={'false' if args.realtime else 'true'}",
                      f"sim.realtime={'true' if args.realtime else 'false'}", "sim.hold_start=true"]
         if "sim" in node_names and "estimation" in node_names and not args.realtime:
-            auto += ["estimation.lockstep_echo=true"]      # lockstep holds the clock until each pose is fused
+            auto += ["estimation.lockstep_echo=true", "sim.lockstep_pose_echo=true"]   # each pose fused in step
         if "target" in node_names:                 # the ground vehicle / camera simulation follows the run's seed
             auto += [f"target.seed={args.seed}"]
         if "recorder" in node_names and not args.no_record:

@@ -7,30 +7,35 @@ import time
 
 import numpy as np
 
+from safemav.common.rosconv import motor_health_cdr, odometry_pose_cdr
+
 
 class Supervisor:
     def __init__(self, use_sim_time: bool, domain_id: int):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from nav_msgs.msg import Odometry, Path
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
+        from rclpy.qos import QoSProfile
         from rclpy.parameter import Parameter
-        from rosgraph_msgs.msg import Clock
         from safemav_interfaces.msg import (FcuState, MissionState, MotorCommands, MotorHealth,
                                             SolverStats, TargetState)
         from trajectory_msgs.msg import MultiDOFJointTrajectory
 
         from safemav.common import topics as T
-        from safemav.common.rosnode import QOS_LATCHED, QOS_STREAM
+        from safemav.common.rosnode import QOS_LATCHED, QOS_STREAM, make_executor
 
         self.ctx = rclpy.Context()
         from rclpy.signals import SignalHandlerOptions
         rclpy.init(context=self.ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node("supervisor", context=self.ctx,
                          parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
-        self.ex = SingleThreadedExecutor(context=self.ctx)
+        # the EventsExecutor (half the CPU per message of the wait-set one here); the fast streams come as
+        # bytes and only the fields kept are read (safemav.common.rosconv): a launcher that fell behind
+        # lost evaluation samples and took half a core (issue 18)
+        self.ex = make_executor("events", context=self.ctx)
         self.ex.add_node(self.node)
+        self._use_sim_time = use_sim_time
         self.t_clock = 0.0
         self.mission_state = ""
         self.mission_reason = ""
@@ -40,11 +45,13 @@ class Supervisor:
         self._last_gt = None
         self._last_ref = None
         n = self.node
-        n.create_subscription(Clock, T.CLOCK, self._on_clock, 10)
+        # evaluation streams: a deep reader history, so a launcher starved for seconds loses nothing
+        QOS_STREAM = QoSProfile(history=QOS_STREAM.history, depth=1000, reliability=QOS_STREAM.reliability,
+                                durability=QOS_STREAM.durability)
         n.create_subscription(Odometry, T.GROUND_TRUTH, self._on_gt, QOS_STREAM)
-        n.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
+        n.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM, raw=True)
         n.create_subscription(MultiDOFJointTrajectory, T.REFERENCE, self._on_ref, QOS_STREAM)
-        n.create_subscription(MotorHealth, T.MOTOR_HEALTH, self._on_health, QOS_STREAM)
+        n.create_subscription(MotorHealth, T.MOTOR_HEALTH, self._on_health, QOS_STREAM, raw=True)
         n.create_subscription(SolverStats, T.NMPC_STATS, lambda m: self._on_stats("nmpc", m), QOS_STREAM)
         n.create_subscription(SolverStats, T.ALLOCATION_STATS, lambda m: self._on_stats("alloc", m), QOS_STREAM)
         n.create_subscription(SolverStats, T.MPC_STATS, lambda m: self._on_stats("mpc", m), QOS_STREAM)
@@ -62,9 +69,6 @@ class Supervisor:
     # ------------------------------------------------------------------ callbacks
     def _now(self) -> float:
         return self.node.get_clock().now().nanoseconds * 1e-9
-
-    def _on_clock(self, m):
-        self.t_clock = m.clock.sec + 1e-9 * m.clock.nanosec
 
     def _on_gt(self, m):
         p, q, v = m.pose.pose.position, m.pose.pose.orientation, m.twist.twist.linear
@@ -111,13 +115,12 @@ class Supervisor:
         n.create_subscription(ArmCommand, T.ARM_COMMAND, lambda m: self.s["arm_cmd"].append(
             (st(m), m.r_ae.x, m.r_ae.y, m.r_ae.z, *m.joint_angles_rad, float(m.contact), float(m.reprojected))), qos)
 
-    def _on_odom(self, m):
+    def _on_odom(self, b: bytes):
         self._odom_n += 1
         if self._odom_n % 4:        # 400 Hz → 100 Hz is plenty for evaluation
             return
-        p, q = m.pose.pose.position, m.pose.pose.orientation
-        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
-        self.s["odom"].append((t, p.x, p.y, p.z, q.x, q.y, q.z, q.w))
+        t, pose = odometry_pose_cdr(b)
+        self.s["odom"].append((t, *pose.tolist()))
 
     def _on_pred(self, m):
         """The NMPC's predicted path (10 Hz, every 5th node): one row per pose,
@@ -138,9 +141,9 @@ class Supervisor:
         self._last_ref = row
         self.s["ref"].append(row)
 
-    def _on_health(self, m):
-        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
-        self.s["health"].append((t, *m.health, *m.health_lower, *m.health_upper, *[float(f) for f in m.failed]))
+    def _on_health(self, b: bytes):
+        t, h, lo, up, failed = motor_health_cdr(b)
+        self.s["health"].append((t, *h.tolist(), *lo.tolist(), *up.tolist(), *failed.astype(float).tolist()))
 
     def _on_stats(self, key, m):
         t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
@@ -172,6 +175,8 @@ class Supervisor:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             self.ex.spin_once(timeout_sec=max(0.0, min(0.01, end - time.monotonic())))
+        if self._use_sim_time:
+            self.t_clock = self._now()
 
     def start_sim(self, timeout_s: float = 30.0) -> str | None:
         """Call the held simulator's start service. Returns None when started, else why not."""

@@ -144,3 +144,40 @@ def reference_arrays(msg, stamp_to_s):
             a = pt.accelerations[0].linear
             A[k] = (a.x, a.y, a.z)
     return T, R, Q, V, A, WZ
+
+
+# ------------------------------------------------------------------ reading CDR bytes (serialized subscriptions)
+# For consumers that need a few fields of a fast stream (the scenario supervisor's evaluation series):
+# the fields straight from the CDR bytes rclpy hands a serialized subscription, without building
+# Python message objects (about half the cost of a message here, issue 18). XCDR1 little endian as
+# Fast DDS writes it: 4-byte encapsulation, then each primitive aligned to its size from there.
+
+def _cdr_align(off: int, n: int) -> int:
+    return off + (-(off - 4) % n)
+
+
+def _cdr_header(b: bytes) -> tuple[float, int]:
+    """std_msgs/Header at the start: (stamp in s, offset after frame_id)."""
+    if b[1] != 1:
+        raise ValueError("not little-endian CDR")
+    sec, nsec = struct.unpack_from("<iI", b, 4)
+    n = struct.unpack_from("<I", b, 12)[0]
+    return sec + 1e-9 * nsec, 16 + n
+
+
+def odometry_pose_cdr(b: bytes) -> tuple[float, np.ndarray]:
+    """nav_msgs/Odometry bytes → (stamp s, [x, y, z, qx, qy, qz, qw] of pose.pose)."""
+    t, off = _cdr_header(b)
+    off = _cdr_align(off, 4)
+    off += 4 + struct.unpack_from("<I", b, off)[0]          # child_frame_id
+    off = _cdr_align(off, 8)
+    return t, np.frombuffer(b, np.float64, 7, off)
+
+
+def motor_health_cdr(b: bytes) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """safemav_interfaces/MotorHealth bytes → (stamp s, health, health_lower, health_upper, failed)."""
+    t, off = _cdr_header(b)
+    off = _cdr_align(off, 8)
+    h = np.frombuffer(b, np.float64, 18, off)
+    failed = np.frombuffer(b, np.uint8, 6, off + 144).astype(bool)
+    return t, h[0:6], h[6:12], h[12:18], failed

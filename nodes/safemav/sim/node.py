@@ -62,6 +62,9 @@ class SimNodeParams(SimConfig):
     bind_port: int = param(0, lo=0, hi=65535, doc="local UDP port of the emulator (0 = any free port)")
     truth_every: int = param(1, lo=1, hi=100, doc="publish ground truth every n-th 10 ms tick")
     speed_factor_unarmed: float = param(1.0, lo=0, hi=100, doc="free-run speed before OFFBOARD (x real time)")
+    lockstep_pose_echo: bool = param(False, doc="lockstep: every tick after a pose waits for the estimator's echo of it "
+                                                "(/sim/lockstep/pose; estimation.lockstep_echo), and the clock starts "
+                                                "once that estimator is discovered (the scenario runner sets both)")
     hold_start: bool = param(False, doc="keep the clock at 0 until /sim/start is called (the scenario runner "
                                         "calls it once every process of the graph is up, so that a cold start "
                                         "— JIT caches being filled — does not eat the mission's time)")
@@ -117,6 +120,8 @@ class SimNode(SafemavNode):
             self._start()
 
     def _start(self) -> None:
+        if self.p.lockstep and not self.p.realtime and self.p.lockstep_pose_echo:
+            self._wait_for_estimator()
         self.emu.start()
         self.diag.status(0, f"running, emulator on udp {self.emu.port}")
 
@@ -131,8 +136,8 @@ class SimNode(SafemavNode):
 
     # called in the emulator thread after every 10 ms tick
     def _on_tick(self, info: TickInfo) -> None:
-        self._publish_clock(info.t)
         stamp = s_to_stamp(info.t)
+        m = None
         d = self.p.mocap_dropout
         if info.mocap is not None and d.duration_s > 0 and d.at_s <= info.mocap.t_capture < d.at_s + d.duration_s:
             self.diag.count("mocap_dropped")        # the lab's motion-capture link is out
@@ -143,13 +148,15 @@ class SimNode(SafemavNode):
             m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(x) for x in info.mocap.r_WV)
             o = m.pose.orientation
             o.x, o.y, o.z, o.w = (float(x) for x in info.mocap.q_WV)
-            if self.p.lockstep and not self.p.realtime:
-                # lockstep: the pose goes out when the next tick starts (the setpoint computed from this
-                # tick's IMU has arrived by then) and that tick waits until the estimator has taken it,
-                # so each pose is fused before the same IMU sample on every machine (issue 18)
-                self.emu.call(lambda m=m, t=info.mocap.t_capture: self._deliver_pose_lockstep(m, t))
-            else:
-                self._deliver_pose(m, info.mocap.t_capture)
+        if self.p.lockstep and not self.p.realtime:
+            # lockstep: /clock and the pose go out when the next tick starts, i.e. once the setpoint computed
+            # from this tick's IMU has arrived, and that tick waits until the estimator has taken the pose:
+            # the onboard graph sees IMU, clock and pose in the same order on every machine (issue 18)
+            self.emu.call(lambda t=info.t, m=m: self._next_tick_lockstep(t, m))
+        else:
+            self._publish_clock(info.t)
+            if m is not None:
+                self._deliver_pose(m)
         self._n += 1
         if self.arm is not None:
             self._arm_tick(info, stamp)
@@ -176,18 +183,35 @@ class SimNode(SafemavNode):
         if info.truth.crashed:
             self.diag.status(2, "vehicle crashed")
 
-    def _deliver_pose(self, m: PoseStamped, t_capture: float) -> None:
-        self.mocap_pub.publish(m)
-        trace.record("sim/mocap_published", int(round(t_capture * 1e6)) * 1000)
+    def _wait_for_estimator(self, limit_s: float = 30.0) -> None:
+        """Before the clock starts: until the estimator that echoes poses is discovered (it takes /mocap/pose and
+        /clock), so that the first poses are not lost to discovery and its start is the same on every machine."""
+        import time
+        end = time.monotonic() + limit_s
+        while not (self._echo_sub.get_publisher_count() > 0 and self.mocap_pub.get_subscription_count() > 0
+                   and self.clock_pub.get_subscription_count() > 0):
+            if time.monotonic() > end:
+                self.diag.event(WARN, f"lockstep: no estimator echoing poses after {limit_s:g} s; starting anyway")
+                return
+            time.sleep(0.01)
 
-    def _deliver_pose_lockstep(self, m: PoseStamped, t_capture: float) -> None:
-        """Publish one pose and wait (wall time, at most emulator.lockstep_timeout_s) until the estimator
-        echoes its stamp on /sim/lockstep/pose. Without an echoing estimator in the graph it only publishes."""
-        self._deliver_pose(m, t_capture)
-        if self._echo_sub.get_publisher_count() == 0:
+    def _deliver_pose(self, m: PoseStamped) -> None:
+        self.mocap_pub.publish(m)
+        trace.record("sim/mocap_published", m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+
+    def _next_tick_lockstep(self, t_clock: float, m: PoseStamped | None) -> None:
+        """At the start of a lockstep tick: publish the clock and the pose of the tick before, then wait
+        (wall time, at most emulator.lockstep_timeout_s) until the estimator echoes the pose's stamp on
+        /sim/lockstep/pose (``lockstep_pose_echo``; otherwise it only publishes)."""
+        self._publish_clock(t_clock)
+        if m is None:
             return
+        self._deliver_pose(m)
+        if not self.p.lockstep_pose_echo:
+            return
+        t_pose = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
         with self._echo_cv:
-            if not self._echo_cv.wait_for(lambda: self._echo_t >= t_capture - 1e-6 or self._closing,
+            if not self._echo_cv.wait_for(lambda: self._echo_t >= t_pose - 1e-6 or self._closing,
                                           timeout=self.p.emulator.lockstep_timeout_s):
                 self.diag.count("pose_echo_timeouts")
 
