@@ -128,6 +128,10 @@ def test_killing_the_ground_station_mid_flight_changes_nothing_onboard(tmp_path,
     m = doc["metrics"]
     assert doc["completed"] and "failure" not in m, m.get("failure")
     assert all(code == 0 for code in m["process_exit_codes"].values()), m["process_exit_codes"]
+    # the run names the ground link's endpoint at its start and in metrics.json (issue 23): no log reading
+    assert doc["bridge"]["endpoint"] == f"tls/127.0.0.1:{port}" and doc["bridge"]["vehicle_id"] == "mav1"
+    assert f"--connect tls/127.0.0.1:{port}" in doc["bridge"]["connect"]
+    assert f"bridge     Zenoh tls/127.0.0.1:{port}" in text, text[:2000]          # printed at the start
     assert "onboard" in m["process_exit_codes"]                      # the bridge ran in the graph:
     assert re.search(r"node\(s\) up: .*bridge", (out / "logs" / "onboard.log").read_text(errors="replace"))
     # the mission never left its hover: no state after Hold, the hold policy changed nothing

@@ -675,6 +675,9 @@ def print_summary(doc: dict, plots, mcap, out: Path) -> None:
         print(f"  {k:<{w}}  {v}")
     if m.get("failure"):
         print(f"  failure: {m['failure']}")
+    if doc.get("bridge"):
+        b = doc["bridge"]
+        print(f"  bridge:  Zenoh {b['endpoint']} (vehicle {b['vehicle_id']}): {b['connect']}")
     print(f"  metrics: {out / 'metrics.json'}")
     for p in plots:
         print(f"  plot:    {p}")

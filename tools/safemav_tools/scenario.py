@@ -126,6 +126,16 @@ def run_scenario(args) -> int:
             if n.name == "sim" and int(n.overrides.get("fault.motor", 0)) > 0:
                 sc["fault"] = {"motor": int(n.overrides["fault.motor"]), "at_s": float(n.overrides["fault.at_s"])}
 
+    # the ground link: where a ground station (safemav gcs, or any Zenoh client with the keys) connects
+    bridge = None
+    for p in procs:
+        for n in p.nodes:
+            if n.name == "bridge":
+                ep = str(n.overrides.get("zenoh.listen", "tls/127.0.0.1:7447"))
+                vid = str(n.overrides.get("vehicle_id", "mav1"))
+                bridge = {"endpoint": ep, "vehicle_id": vid,
+                          "connect": f"safemav gcs --vehicle {vid} --connect {ep.replace('0.0.0.0', '127.0.0.1')}"}
+
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if "ROS_DOMAIN_ID" not in env:
@@ -146,6 +156,9 @@ def run_scenario(args) -> int:
         print(f"safemav: scenario {name} (seed {args.seed}, {duration:g} s simulated) → {out}")
     for p in procs:
         print(f"  process {p.name:<10} {', '.join(n.name for n in p.nodes)}")
+    if bridge is not None:
+        print(f"  bridge     Zenoh {bridge['endpoint']} (vehicle {bridge['vehicle_id']}); "
+              f"ground station: {bridge['connect']}")
     t_wall0 = t_launch = time.monotonic()
     interrupted = threading.Event()
     import signal
@@ -227,6 +240,8 @@ def run_scenario(args) -> int:
         print(f"safemav: could not save series.npz: {e}", file=sys.stderr)
     mcap = out / "flight.mcap"
     doc = {"scenario": name, "seed": args.seed, "completed": completed, "metrics": metrics}
+    if bridge is not None:
+        doc["bridge"] = bridge
     (out / "metrics.json").write_text(json.dumps(doc, indent=2, default=_jsonable))
     try:
         plots = evaluate.plot(series, sc, out)
