@@ -162,6 +162,7 @@ _STREAM_KEYS = {mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: "imu", mavlink.MAVLINK_MSG_I
                 mavlink.MAVLINK_MSG_ID_HOME_POSITION: "home", mavlink.MAVLINK_MSG_ID_HEARTBEAT: "hb",
                 mavlink.MAVLINK_MSG_ID_SCALED_IMU: "simu", mavlink.MAVLINK_MSG_ID_RAW_IMU: "rimu",
                 mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE: "press"}
+_CAP_SET_ACTUATOR_TARGET = 256   # MAV_PROTOCOL_CAPABILITY_SET_ACTUATOR_TARGET (gone from pymavlink's common.xml)
 _EARTH_R = 6371000.0   # m, spherical earth for the flat-earth geodetic conversion (PX4 map_projection)
 
 
@@ -729,7 +730,12 @@ class Px4Emulator:
                     value = float(m.param_value)
                 if math.isfinite(value):
                     self._params[name] = (value, typ)
-                self._send_param(name, list(self._params).index(name))
+                idx = list(self._params).index(name)
+                self._send_param(name, idx)
+                # and again shortly after, unsolicited, as PX4 sends every changed parameter on all links
+                # (src/modules/mavlink/mavlink_parameters.cpp, send_untransmitted): ground software that
+                # watches a parameter (MAVSDK's failure plugin: SYS_FAILURE_EN) learns of the change
+                self.call(lambda: self._send_param(name, idx))
         elif mid == mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
             self._tx.mission_count_send(m.get_srcSystem(), m.get_srcComponent(), 0)
 
@@ -849,7 +855,7 @@ class Px4Emulator:
         # PX4's capabilities (src/modules/mavlink/streams/AUTOPILOT_VERSION.hpp) without FTP and missions
         caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ACTUATOR_TARGET
+                | _CAP_SET_ACTUATOR_TARGET
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
         v = (1 << 24) | (13 << 16) | (3 << 8) | 255   # "1.13.3 release": the last PX4 with actuator targets
