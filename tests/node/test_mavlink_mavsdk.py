@@ -32,7 +32,7 @@ with warnings.catch_warnings():          # 3.17.4 announces the rename to mavsdk
     from mavsdk.action import ActionError
     from mavsdk.failure import FailureError, FailureType, FailureUnit
     from mavsdk.info import InfoError
-    from mavsdk.offboard import Attitude, OffboardError, PositionNedYaw
+    from mavsdk.offboard import ActuatorControl, ActuatorControlGroup, Attitude, OffboardError, PositionNedYaw
     from mavsdk.telemetry import FlightMode
 
 from safemav.sim.core import Plant
@@ -287,4 +287,27 @@ def test_takeoff_in_offboard_attitude_mode_reaches_1m():
         await r.until(lambda: r.emu.fcu.mode_name == "LOITER", "Hold")
         await d.action.land()
         await r.until(lambda: not r.latest["in_air"] and not r.latest["armed"], "landed and auto-disarmed")
+    run(CLI, scenario)
+
+
+def test_offboard_actuator_control_stays_in_offboard():
+    """The issue's other case: after set_actuator_control the mode fell back to POSCTL within 1 s.
+    MAVSDK 3.x sends SET_ACTUATOR_CONTROL_TARGET (group 0; time_usec filled with milliseconds of its own
+    clock) at 20 Hz; on the ground at 0.2 the six motors spin, and OFFBOARD must hold."""
+    async def scenario(r: Rig):
+        d = r.drone
+        await r.until(lambda: r.latest["health"].is_armable, "is_armable")
+        await d.action.arm()
+        await d.offboard.set_actuator_control(ActuatorControl([ActuatorControlGroup([0.2] * 6 + [0.0, 0.0])]))
+        await d.offboard.start()
+
+        def in_offboard():
+            assert r.emu.fcu.mode_name == "OFFBOARD" and r.emu.fcu.armed, r.texts[-5:]
+        await r.sim_sleep(2.0, in_offboard)                # 2 s of sim time: no "Offboard lost"
+        np.testing.assert_allclose(r.emu.fcu.last_cmd, [0.2] * 6, atol=1e-6)
+        assert np.all(r.emu.plant.state.omega > 100) and r.alt() < 0.05      # spinning, on the ground
+        assert r.emu.fcu.n_offboard_losses == 0
+        await d.offboard.stop()
+        await d.action.disarm()
+        await r.until(lambda: not r.latest["armed"], "disarmed telemetry")
     run(CLI, scenario)

@@ -699,10 +699,7 @@ class Px4Emulator:
             self._command_acked(m.command, [m.param1, m.param2, m.param3, m.param4, m.x * 1e-7, m.y * 1e-7, m.z],
                                 m.get_srcSystem(), m.get_srcComponent())
         elif mid == mavlink.MAVLINK_MSG_ID_SET_MODE:
-            main, sub = (m.custom_mode >> 16) & 0xFF, (m.custom_mode >> 24) & 0xFF
-            ok, why = self.fcu.request_mode(t, main, sub, self.plant.state)
-            self._ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED)
-            self._send_heartbeat()
+            self._mode_request((m.custom_mode >> 16) & 0xFF, (m.custom_mode >> 24) & 0xFF, 0, 0)
         elif mid == mavlink.MAVLINK_MSG_ID_MANUAL_CONTROL:
             self.fcu.on_manual(t, m.x, m.y, m.z, m.r)
         elif mid == mavlink.MAVLINK_MSG_ID_TIMESYNC:
@@ -775,12 +772,9 @@ class Px4Emulator:
             self._send_heartbeat()
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             if int(num(0)) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                ok, why = fcu.request_mode(t, int(num(1)), int(num(2)), st)
+                self._mode_request(int(num(1)), int(num(2)), src_sys, src_comp)
             else:
-                ok, why = False, "only custom modes"
-            self._ack(cmd, ACC if ok else DEN, src_sys, src_comp)
-            self._flush_events()
-            self._send_heartbeat()
+                self._ack(cmd, DEN, src_sys, src_comp)
         elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
             ok, why = fcu.takeoff(t, st, num(6) or None)
             if not ok:
@@ -850,6 +844,21 @@ class Px4Emulator:
                 self._send_sys_status()
         else:
             self._ack(cmd, UNS, src_sys, src_comp)
+
+    def _mode_request(self, main: int, sub: int, src_sys: int, src_comp: int, first: bool = True) -> None:
+        """A mode change, ACKed as DO_SET_MODE.  OFFBOARD without an offboard signal yet is decided at
+        the next tick, as PX4's commander decides in its own cycle after the MAVLink receiver has
+        published what came in with the command: MAVSDK's offboard.start() right after its first
+        setpoint can put the mode command on the wire ahead of that setpoint."""
+        fcu, t = self.fcu, self.plant.t
+        if first and main == MAIN_OFFBOARD and not fcu.offboard_stream_ok(t):
+            self.call(lambda: self._mode_request(main, sub, src_sys, src_comp, first=False))
+            return
+        ok, _ = fcu.request_mode(t, main, sub, self.plant.state)
+        self._ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED,
+                  src_sys, src_comp)
+        self._flush_events()
+        self._send_heartbeat()
 
     def _send_version(self):
         # PX4's capabilities (src/modules/mavlink/streams/AUTOPILOT_VERSION.hpp) without FTP and missions
