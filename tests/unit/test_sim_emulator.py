@@ -400,3 +400,150 @@ def test_every_command_is_acked_nan_parameters_are_not_set_and_errors_say_why(li
     assert ack.result == mavlink.MAV_RESULT_FAILED
     text = c.wait("STATUSTEXT", lambda m: "failed" in m.text)
     assert "ZeroDivisionError" in text.text and emu.stats["command_errors"] == 1
+
+
+# ---------------------------------------------------------------- PX4's rules toward third-party peers (issue 23)
+
+def _offline():
+    """An emulator without sockets: handle_datagram in, everything it sends captured and decoded."""
+    emu = Px4Emulator(Plant(), udp=None, bind=None)
+    out = []
+    rx = mavlink.MAVLink(None)
+    emu._send_raw = lambda buf: out.extend(rx.parse_buffer(buf) or [])
+    tx = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+    return emu, tx, out
+
+
+def _of(out, typ):
+    return [m for m in out if m.get_type() == typ]
+
+
+def test_offboard_entry_after_one_setpoint_even_when_the_mode_command_comes_first():
+    emu, tx, out = _offline()
+    nan = float("nan")
+    q = q_enu_flu_to_ned_frd(np.array([0, 0, 0, 1.0]))
+    att = tx.set_attitude_target_encode(0, 1, 1, 7, [q[3], q[0], q[1], q[2]], 0, 0, 0, 0.0).pack(tx)
+    mode = tx.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 129, MAIN_OFFBOARD, nan, nan, nan, nan,
+                                  nan).pack(tx)
+    emu.handle_datagram(att)                    # one setpoint, then the switch: accepted (PX4 commander)
+    emu.handle_datagram(mode)
+    assert _of(out, "COMMAND_ACK")[-1].result == mavlink.MAV_RESULT_ACCEPTED and emu.fcu.mode_name == "OFFBOARD"
+    emu2, tx2, out2 = _offline()
+    emu2.handle_datagram(mode)                  # the command overtook the setpoint on the wire (MAVSDK)
+    assert not _of(out2, "COMMAND_ACK")         # decided in the next tick, as PX4's commander cycle
+    emu2.handle_datagram(att)
+    emu2.tick()
+    assert _of(out2, "COMMAND_ACK")[-1].result == mavlink.MAV_RESULT_ACCEPTED
+    emu3, tx3, out3 = _offline()
+    emu3.handle_datagram(mode)                  # and no setpoint at all: DENIED with PX4's reason
+    emu3.tick()
+    assert _of(out3, "COMMAND_ACK")[-1].result == mavlink.MAV_RESULT_DENIED
+    assert any("Offboard denied" in m.text for m in _of(out3, "STATUSTEXT"))
+
+
+def test_sys_status_prearm_bits_failure_injection_and_the_arming_refusal():
+    emu, tx, out = _offline()
+    nan = float("nan")
+
+    def cmd(c, *p):
+        p = list(p) + [nan] * (7 - len(p))
+        emu.handle_datagram(tx.command_long_encode(1, 1, c, 0, *p).pack(tx))
+        return [m for m in out if m.get_type() == "COMMAND_ACK" and m.command == c][-1].result
+    emu._send_sys_status()
+    s = _of(out, "SYS_STATUS")[-1]
+    assert s.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    assert s.onboard_control_sensors_health == s.onboard_control_sensors_present     # all good: armable
+    assert s.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+    assert not s.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    assert cmd(mavlink.MAV_CMD_INJECT_FAILURE, 0, 1, 0) == mavlink.MAV_RESULT_DENIED   # SYS_FAILURE_EN = 0
+    emu._params["SYS_FAILURE_EN"] = (1.0, mavlink.MAV_PARAM_TYPE_INT32)
+    assert cmd(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GYRO, mavlink.FAILURE_TYPE_OFF, 0) == 0
+    s = _of(out, "SYS_STATUS")[-1]
+    assert not s.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    assert not s.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    assert s.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    assert cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_DENIED and not emu.fcu.armed
+    assert _of(out, "STATUSTEXT")[-1].text == "Preflight Fail: Gyro Sensor 0 missing"
+    assert cmd(mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GYRO, mavlink.FAILURE_TYPE_OK, 0) == 0
+    assert _of(out, "SYS_STATUS")[-1].onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    assert cmd(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED and emu.fcu.armed
+
+
+def test_onboard_link_streams_message_intervals_and_identity():
+    emu, tx, out = _offline()
+    for _ in range(100):                         # 1 s of sim time
+        emu.tick()
+    n = {k: len(_of(out, k)) for k in ("HIGHRES_IMU", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
+                                         "ODOMETRY", "GLOBAL_POSITION_INT", "ALTITUDE", "EXTENDED_SYS_STATE",
+                                         "SYS_STATUS", "BATTERY_STATUS", "HOME_POSITION", "HEARTBEAT",
+                                         "SCALED_IMU", "RAW_IMU")}
+    assert n["HIGHRES_IMU"] == pytest.approx(400, abs=2) and n["ATTITUDE"] == pytest.approx(50, abs=1)
+    assert n["ODOMETRY"] == pytest.approx(30, abs=1) and n["LOCAL_POSITION_NED"] == pytest.approx(30, abs=1)
+    assert n["GLOBAL_POSITION_INT"] == pytest.approx(50, abs=1) and n["SYS_STATUS"] == pytest.approx(5, abs=1)
+    assert n["HOME_POSITION"] >= 1 and n["EXTENDED_SYS_STATE"] >= 4 and n["BATTERY_STATUS"] >= 2
+    assert n["SCALED_IMU"] == 0 and n["RAW_IMU"] == 0                   # off on PX4's onboard link
+    odo, truth = _of(out, "ODOMETRY")[-1], emu.plant.state
+    assert (odo.x, odo.y, odo.z) == pytest.approx(tuple(enu_to_ned(truth.r_WB)), abs=1e-6)
+    assert odo.frame_id == mavlink.MAV_FRAME_LOCAL_NED and odo.child_frame_id == mavlink.MAV_FRAME_BODY_FRD
+    g = _of(out, "GLOBAL_POSITION_INT")[-1]
+    assert g.lat == pytest.approx(emu.p.home_lat_deg * 1e7, abs=2e3) and g.relative_alt == 0
+
+    def cmd(c, *p):
+        p = list(p) + [0.0] * (7 - len(p))
+        emu.handle_datagram(tx.command_long_encode(1, 1, c, 0, *p).pack(tx))
+        return [m for m in out if m.get_type() == "COMMAND_ACK" and m.command == c][-1].result
+    assert cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_SCALED_IMU, 1e6 / 25) == 0
+    assert cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ODOMETRY, -1) == 0       # off
+    out.clear()
+    for _ in range(100):
+        emu.tick()
+    assert len(_of(out, "SCALED_IMU")) == pytest.approx(25, abs=1) and not _of(out, "ODOMETRY")
+    imu = _of(out, "SCALED_IMU")[-1]
+    assert imu.zacc == pytest.approx(-1000, abs=60)                     # mG, FRD at rest
+    assert cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ODOMETRY, 0) == 0        # default
+    assert cmd(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ODOMETRY) == 0
+    assert _of(out, "MESSAGE_INTERVAL")[-1].interval_us == round(1e6 / 30)
+    assert cmd(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == mavlink.MAV_RESULT_UNSUPPORTED
+    assert cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
+    v = _of(out, "AUTOPILOT_VERSION")[-1]
+    assert v.flight_sw_version >> 8 == (1 << 16) | (13 << 8) | 3
+    assert v.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    assert cmd(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION) == 0
+
+
+def test_parameters_integers_bytewise_as_px4_and_the_changed_one_sent_again():
+    import struct
+    emu, tx, out = _offline()
+    emu.handle_datagram(tx.param_request_read_encode(1, 1, b"COM_RC_IN_MODE", -1).pack(tx))
+    p = _of(out, "PARAM_VALUE")[-1]
+    assert p.param_id == "COM_RC_IN_MODE" and p.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", p.param_value))[0] == 1        # bytewise, not 1.0
+    one = struct.unpack("<f", struct.pack("<i", 1))[0]
+    emu.handle_datagram(tx.param_set_encode(1, 1, b"SYS_FAILURE_EN", one, mavlink.MAV_PARAM_TYPE_INT32).pack(tx))
+    assert emu._params["SYS_FAILURE_EN"][0] == 1.0
+    n = len(_of(out, "PARAM_VALUE"))
+    emu.tick()                                                                 # PX4's send_untransmitted
+    assert len(_of(out, "PARAM_VALUE")) == n + 1 and _of(out, "PARAM_VALUE")[-1].param_id == "SYS_FAILURE_EN"
+    emu.handle_datagram(tx.param_request_read_encode(1, 1, b"NO_SUCH_PARAM", -1).pack(tx))
+    assert len(_of(out, "PARAM_VALUE")) == n + 1                               # PX4: no answer
+    emu.handle_datagram(tx.param_request_list_encode(1, 1).pack(tx))
+    names = {m.param_id for m in _of(out, "PARAM_VALUE")}
+    assert {"COM_RC_IN_MODE", "MIS_TAKEOFF_ALT", "RTL_RETURN_ALT", "SYS_FAILURE_EN", "COM_OF_LOSS_T",
+            "SYS_AUTOSTART", "CAL_GYRO0_ID", "BAT1_N_CELLS"} <= names
+
+
+def test_a_peer_stamping_with_its_own_clock_does_not_take_over_the_lockstep_gate():
+    """MAVSDK stamps SET_ATTITUDE_TARGET.time_boot_ms with the host's steady clock (hours) and
+    SET_ACTUATOR_CONTROL_TARGET.time_usec with milliseconds of it: neither is the sim clock."""
+    emu, tx, out = _offline()
+    for _ in range(5):
+        emu.tick()
+    q = q_enu_flu_to_ned_frd(np.array([0, 0, 0, 1.0]))
+    emu.handle_datagram(tx.set_attitude_target_encode(11_605_871, 1, 1, 7, [q[3], q[0], q[1], q[2]],
+                                                      0, 0, 0, 0.0).pack(tx))
+    emu.handle_datagram(tx.set_actuator_control_target_encode(11_675_258, 0, 1, 1, [0.0] * 8).pack(tx))
+    assert not emu._stamped_stream and emu.stats["foreign_stamps"] == 2 and emu._new_setpoint
+    # the MAVLink node's stamps (the sim time of the tick they were computed from) still gate
+    emu.handle_datagram(tx.set_actuator_control_target_encode(int(round(emu.t * 1e6)), 0, 1, 1,
+                                                              [0.0] * 8).pack(tx))
+    assert emu._stamped_stream and emu.stats["foreign_stamps"] == 2
