@@ -451,8 +451,8 @@ def test_sys_status_prearm_bits_failure_injection_and_the_arming_refusal():
         return [m for m in out if m.get_type() == "COMMAND_ACK" and m.command == c][-1].result
     emu._send_sys_status()
     s = _of(out, "SYS_STATUS")[-1]
-    assert s.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_PREARM_CHECK
-    assert s.onboard_control_sensors_health == s.onboard_control_sensors_present     # all good: armable
+    assert s.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK     # armable (PX4: health only)
+    assert s.onboard_control_sensors_health & s.onboard_control_sensors_present == s.onboard_control_sensors_present
     assert s.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
     assert not s.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_SENSOR_GPS
     assert cmd(mavlink.MAV_CMD_INJECT_FAILURE, 0, 1, 0) == mavlink.MAV_RESULT_DENIED   # SYS_FAILURE_EN = 0

@@ -135,16 +135,18 @@ class TickInfo:
 _SETPOINT_IDS = {mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET,
                  mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED}
 
-# SYS_STATUS onboard_control_sensors_*: what a PixRacer with motion capture has (no GPS, no RC), and
-# PX4's pre-arm summary bit (MAV_SYS_STATUS_PREARM_CHECK: healthy = arming would be accepted;
-# PX4 src/modules/mavlink/streams/SYS_STATUS.hpp from the commander's health report)
+# SYS_STATUS onboard_control_sensors_*: what a PixRacer with motion capture has (no GPS, no RC; the
+# mocap pose as VISION_POSITION, the local position estimate as PX4's XY_POSITION_CONTROL), and PX4's
+# pre-arm summary bit MAV_SYS_STATUS_PREARM_CHECK, set in health only, when arming would be accepted
+# (PX4 src/modules/mavlink/streams/SYS_STATUS.hpp from the commander's health report)
 _SENSOR_BITS = {"gyro": mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO, "accel": mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
                 "mag": mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG, "baro": mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
                 "attitude": mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
                 | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION,
-                "ahrs": mavlink.MAV_SYS_STATUS_AHRS, "vision": mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION,
+                "ahrs": mavlink.MAV_SYS_STATUS_AHRS, "vision": mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+                | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL,
                 "motors": mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS, "battery": mavlink.MAV_SYS_STATUS_SENSOR_BATTERY,
-                "mode": mavlink.MAV_SYS_STATUS_PREARM_CHECK}
+                "mode": 0}
 _SENSORS = 0
 for _bit in _SENSOR_BITS.values():
     _SENSORS |= _bit
@@ -584,14 +586,15 @@ class Px4Emulator:
 
     def _send_sys_status(self, t: float | None = None):
         """SYS_STATUS as PX4 fills it: present = enabled = what the vehicle has; a failing pre-arm check
-        clears its sensor's health bit and MAV_SYS_STATUS_PREARM_CHECK (MAVSDK: health.is_armable)."""
+        clears its sensor's health bit; MAV_SYS_STATUS_PREARM_CHECK is in health (only) while arming
+        would be accepted (MAVSDK: health.is_armable)."""
         b = self.plant.battery()
         health = _SENSORS
         fails = self.fcu.prearm_failures(self.plant.t)
         for sensor, _ in fails:
             health &= ~_SENSOR_BITS[sensor]
-        if fails:
-            health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        if not fails:
+            health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
         cur = int(np.clip(round(b.current_a * 100), -32768, 32767))
         rem = int(np.clip(round(b.remaining * 100), 0, 100))
         mv = int(np.clip(round(b.voltage_v * 1000), 0, 65535))
