@@ -4,6 +4,11 @@ sim:
     lockstep: true
     speed_factor_unarmed: 1.0
     truth_every: 1
+    # lockstep hands each tick's setpoint to the flight controller the instant the tick starts; in real
+    # time it arrives ~2.3 ms (median, safemav bench graph) after its IMU sample and the mixer takes it at
+    # its next 250 Hz step: ~4 ms that lockstep adds at the mixer output (0 ms gave a failure response
+    # that real time could not match: detection 0.085 against 0.118 s, altitude loss 0.074 against 0.167 m)
+    lockstep_link_delay_s: 0.004
     emulator:
       # wall time the emulator waits for this tick's commands before it goes on with the old ones
       # (counted as lockstep_timeouts): generous, so a loaded machine slows the run down instead of

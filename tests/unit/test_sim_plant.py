@@ -389,3 +389,41 @@ def test_gusts_have_the_configured_spread():
     W = np.array(W)
     assert np.mean(W[:, 0]) == pytest.approx(3.0, abs=0.5)
     assert np.std(W, axis=0) == pytest.approx([1.0, 0.5, 0.2], rel=0.35)
+
+
+def test_touchdown_impulse_reaches_the_next_imu_sample():
+    """The kinematic contact stops the body within one step; an IMU integrating over its period sees the
+    velocity change there (dv * rate), so the integrated specific force carries the stop."""
+    pp = quiet_params()
+    p = Plant(Vehicle(), dataclasses.replace(pp, imu=dataclasses.replace(pp.imu, acc_range_mps2=1e4)))
+    z_c = p.params.ground.z_m + p.params.ground.gear_height_m
+    p.set_state(r_WB=[0, 0, z_c + 0.02], v_WB=[0, 0, -0.5], on_ground=False)
+    dt_imu = 1.0 / p.params.imu.rate_hz
+    n = 5                                              # plant steps per IMU sample (2.5 ms at 400 Hz)
+    dv = 0.0
+    for _ in range(40):
+        for _ in range(n):
+            p.step(dt_imu / n, np.zeros(6))
+        dv += (p.imu().acc_B[2] - G) * dt_imu          # specific force minus gravity, integrated
+    assert p.state.on_ground
+    # from -0.5 m/s (and the fall before the contact) to rest: the integral is the velocity change, 0.5 m/s
+    # (the IMU samples the specific force at its instant: the sample with the contact misses up to one
+    # period of free fall, G * dt_imu; without the impulse dv would be about -0.04, the fall only)
+    assert dv == pytest.approx(0.5, abs=G * dt_imu), dv
+    assert p.imu().acc_B == pytest.approx([0.0, 0.0, G])     # at rest afterwards
+
+
+def test_command_dead_time_delays_the_motors_by_whole_steps():
+    pp = quiet_params()
+    late = Plant(Vehicle(), dataclasses.replace(pp, motors=dataclasses.replace(pp.motors, command_delay_s=0.005)))
+    now = Plant(Vehicle(), pp)
+    w_late, w_now = [], []
+    for _ in range(20):
+        late.step(DT, np.full(6, 0.5))
+        now.step(DT, np.full(6, 0.5))
+        w_late.append(late.state.omega[0])
+        w_now.append(now.state.omega[0])
+    assert w_late[:5] == [0.0] * 5 and w_now[0] > 0
+    np.testing.assert_allclose(w_late[5:], w_now[:15], rtol=0.01)     # (the battery moved on meanwhile)
+    late.step_n(DT, np.zeros(6), 4)                  # step_n keeps the dead time too: still spinning up
+    assert late.state.omega[0] > w_late[-1]

@@ -222,6 +222,10 @@ class Plant:
         self._mocap_seq = 0
         self._mocap_latest: MocapSample | None = None
         self._cmd = np.zeros(6)
+        # command dead time (propulsion.motors.command_delay_s) in whole plant steps of the first step's dt
+        self._delay_s = float(self.params.motors.command_delay_s) if hasattr(self.params, "motors") else 0.0
+        self._delay_n = 0
+        self._delay_buf: deque = deque()
 
     def set_state(self, r_WB=None, q_WB=None, v_WB=None, w_B=None, omega=None,
                   on_ground: bool | None = None) -> None:
@@ -278,6 +282,12 @@ class Plant:
         if not (dt > 0.0 and dt <= 0.02):
             raise ValueError(f"dt must be in (0, 0.02] s, got {dt}")
         self._cmd = c
+        if self._delay_s > 0.0:            # the ESCs act on the command of delay_n steps ago
+            if not self._delay_n:
+                self._delay_n = max(1, int(round(self._delay_s / dt)))
+                self._delay_buf = deque([np.zeros(6)] * self._delay_n)
+            self._delay_buf.append(c)
+            c = self._delay_buf.popleft()
         if self._faults and self._faults[0][0] <= self.t + 1e-12:
             self._apply_faults()
         if self._noise_i >= _NOISE_BLOCK:
@@ -305,7 +315,7 @@ class Plant:
         if c.shape != (6,):
             raise ValueError(f"cmd must have shape (6,), got {c.shape}")
         n = int(n)
-        if self.contact is not None:      # the extra contact is checked after every single step
+        if self.contact is not None or self._delay_s > 0.0:   # per step: the contact, the command dead time
             for _ in range(n):
                 self.step(dt, c)
             return

@@ -62,6 +62,10 @@ class SimNodeParams(SimConfig):
     bind_port: int = param(0, lo=0, hi=65535, doc="local UDP port of the emulator (0 = any free port)")
     truth_every: int = param(1, lo=1, hi=100, doc="publish ground truth every n-th 10 ms tick")
     speed_factor_unarmed: float = param(1.0, lo=0, hi=100, doc="free-run speed before OFFBOARD (x real time)")
+    lockstep_link_delay_s: float = param(0.0, lo=0, hi=0.05, unit="s", assumed=True,
+                                         doc="lockstep only: the command latency a real-time run has and lockstep "
+                                             "would not (onboard computer to flight controller, its output stage), "
+                                             "added to the plant's motors.command_delay_s at the mixer output")
     lockstep_pose_echo: bool = param(False, doc="lockstep: every tick after a pose waits for the estimator's echo of it "
                                                 "(/sim/lockstep/pose; estimation.lockstep_echo), and the clock starts "
                                                 "once that estimator is discovered (the scenario runner sets both)")
@@ -79,7 +83,13 @@ class SimNode(SafemavNode):
     def __init__(self, overrides: dict | None = None, **kwargs):
         super().__init__("sim", overrides=overrides, **kwargs)
         p = self.p
-        self.plant = Plant(p.vehicle, p.plant, seed=p.seed)
+        import dataclasses
+        plant_p = p.plant
+        if p.lockstep and not p.realtime and p.lockstep_link_delay_s > 0:
+            mo = plant_p.motors
+            plant_p = dataclasses.replace(plant_p, motors=dataclasses.replace(
+                mo, command_delay_s=mo.command_delay_s + p.lockstep_link_delay_s))
+        self.plant = Plant(p.vehicle, plant_p, seed=p.seed)
         if p.platform.enabled:
             g = p.plant.ground
             import dataclasses as _dc   # the deck follows the run's seed (as the camera simulation does)
