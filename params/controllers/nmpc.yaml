@@ -13,6 +13,12 @@ nmpc:
     solver:
       n_cond: 0                            # 40 stages: no partial condensing (the benchmarked variant)
     rate_hz: 100.0
+    # Offset-free NMPC (issue 19; safemav.nmpc.disturbance): a Kalman filter estimates an external force
+    # (world) and moment (body) from /odometry and the NMPC's own commands; the prediction model and the
+    # reference take it. Whole graph, 20 s hover: +15 % plant mass 101.5 -> 0.1 mm steady z offset, a 2 cm
+    # CoM offset 131.7 -> 1.1 mm in x. Off on the ground (min_height_m) and after a motor failure.
+    disturbance:
+      enabled: true
     deadline_ms: 40.0                      # core fallback only beyond this; ticks over 10 ms are counted as misses
     state_timeout_s: 0.1
     # Healthy flight uses positive thrust only (allocation: healthy_bidirectional false), so the 4-D

@@ -90,7 +90,10 @@ def settle_time(t, pos_err, ang_err, t_step, pos_tol=0.10, ang_tol=math.radians(
     return float(t[last_bad + 1] - t_step), True
 
 
-def run(nmpc: Nmpc, scenario: Scenario = Scenario(), plant: Plant | None = None, x0=None) -> Trace:
+def run(nmpc: Nmpc, scenario: Scenario = Scenario(), plant: Plant | None = None, x0=None,
+        observer=None) -> Trace:
+    """``observer``: a safemav.nmpc.disturbance.DisturbanceObserver whose estimate goes into the NMPC
+    model before each solve (offset-free NMPC), or None (the thesis NMPC)."""
     plant = plant or Plant()
     p = nmpc.p
     sub = int(round(scenario.control_dt_s / plant.dt_s))
@@ -102,10 +105,14 @@ def run(nmpc: Nmpc, scenario: Scenario = Scenario(), plant: Plant | None = None,
     T = np.zeros(K); X = np.zeros((K, 13)); Uc = np.zeros((K, 4)); S = np.zeros(K); Sc = np.zeros(K)
     It = np.zeros(K, dtype=int); F = np.zeros(K, dtype=bool); st = []
     pe = np.zeros(K); ae = np.zeros(K)
+    u_prev = np.array([0.0, 0.0, 0.0, p.vehicle.hover_thrust_n])
     for k in range(K):
         t = k * scenario.control_dt_s
         stepped = t >= scenario.t_step_s
         ref = ref_b if stepped else ref_a
+        if observer is not None:
+            f_W, m_B = observer.update(t, x[7:10], x[10:13], x[3:7], u_prev)
+            nmpc.set_disturbance(f_W, m_B)
         c0 = time.thread_time_ns()
         sol = nmpc.solve(x, ref)
         Sc[k] = (time.thread_time_ns() - c0) * 1e-6
@@ -116,6 +123,7 @@ def run(nmpc: Nmpc, scenario: Scenario = Scenario(), plant: Plant | None = None,
         pe[k] = float(np.linalg.norm(x[0:3] - rg))
         ae[k] = quat.angle_between(x[3:7], qb if stepped else qa)
         u = np.clip(sol.u0, nmpc.u_min, nmpc.u_max)
+        u_prev = u
         for _ in range(sub):
             x = plant.step(x, u)
     ts, ok = settle_time(T, pe, ae, scenario.t_step_s)

@@ -32,7 +32,8 @@ NX, NU = M.NX, M.NU
 I_R, I_Q, I_V, I_W, I_U = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13), slice(13, 17)
 I_WR, I_WQ, I_WV, I_WW, I_WU = slice(17, 20), slice(20, 23), slice(23, 26), slice(26, 29), slice(29, 33)
 I_DT, I_MASS, I_J = 33, 34, slice(35, 38)
-NP = 38
+I_FD, I_MD = slice(38, 41), slice(41, 44)      # external force (world, N) and moment (body, N m): issue 19
+NP = 44
 
 
 def build_problem():
@@ -42,7 +43,7 @@ def build_problem():
     p = ca.SX.sym("p", NP)
     dx = ca.SX.sym("dx", M.NDX)
     x1 = ca.SX.sym("x1", NX)
-    dyn = ca.Function("dyn", [x, u, p], [M.ca_rk4(x, u, p[I_DT], p[I_MASS], p[I_J])])
+    dyn = ca.Function("dyn", [x, u, p], [M.ca_rk4(x, u, p[I_DT], p[I_MASS], p[I_J], f_W=p[I_FD], m_B=p[I_MD])])
     q, qr = x[3:7], p[I_Q]
     e_q = ca_vec(M.ca_qmul(M.ca_qconj(qr), q))                  # eq 4.3d (vector part)
     C_BBr = M.ca_qmat(q).T @ M.ca_qmat(qr)
@@ -67,6 +68,23 @@ def _qmul_rows(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.stack([pw * qx + px * qw + py * qz - pz * qy, pw * qy - px * qz + py * qw + pz * qx,
                      pw * qz + px * qy - py * qx + pz * qw, pw * qw - px * qx - py * qy - pz * qz], axis=-1)
+
+
+def tilt_for_force(q: np.ndarray, T: np.ndarray, f_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orientations (K, 4) and thrusts (K,) that produce T z_B(q) - f_W: the thrust vector that balances
+    an external force f_W (N, world) too. Each q is turned by the smallest rotation (about z_B x n) that
+    takes its z_B onto the new thrust direction n, so the yaw reference is kept."""
+    qx, qy, qz, qw = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    z = np.stack([2 * (qx * qz + qy * qw), 2 * (qy * qz - qx * qw), 1 - 2 * (qx * qx + qy * qy)], axis=1)
+    t = T[:, None] * z - f_W[None, :]
+    Tn = np.linalg.norm(t, axis=1)
+    n = t / np.maximum(Tn, 1e-9)[:, None]
+    a = np.cross(z, n)
+    s = np.linalg.norm(a, axis=1)
+    half = 0.5 * np.arctan2(s, np.sum(z * n, axis=1))
+    k = np.where(s > 1e-12, np.sin(half) / np.maximum(s, 1e-12), 0.5)
+    dq = np.concatenate([a * k[:, None], np.cos(half)[:, None]], axis=1)
+    return _qmul_rows(dq, q), Tn
 
 
 def limit_lead(q0: np.ndarray, q_ref: np.ndarray, max_lead_rad: float) -> np.ndarray:
@@ -221,6 +239,7 @@ class Nmpc:
         Pm[:, I_MASS] = params.vehicle.mass_kg
         Pm[:, I_J] = params.vehicle.inertia_kgm2
         self.u_hover = np.array([0.0, 0.0, 0.0, params.vehicle.hover_thrust_n])
+        self.f_dist, self.m_dist = np.zeros(3), np.zeros(3)
         self._shift_x = _interp_plan(self.times, self.times + params.dt_s)
         self._shift_u = _interp_plan(self.times[:-1], self.times[:-1] + params.dt_s)
         self.X = np.zeros((N + 1, NX))
@@ -324,13 +343,32 @@ class Nmpc:
         why = ref.check(self.N)
         return None if why is None else "bad_ref: " + why
 
+    def set_disturbance(self, f_W, m_B) -> None:
+        """External force (world, N) and moment (body, N m) in the prediction model: a disturbance
+        observer's estimate (safemav.nmpc.disturbance, issue 19). Each solve then also adapts the
+        reference to them (thrust vector and moment feed-forward, orientation tilted to balance f_W), so
+        that the reference is an equilibrium of the disturbed model: no steady offset is left to trade
+        against the input cost. Zeros (the default) give the thesis NMPC unchanged."""
+        f = np.asarray(f_W, dtype=float).reshape(3)
+        m = np.asarray(m_B, dtype=float).reshape(3)
+        if not (np.all(np.isfinite(f)) and np.all(np.isfinite(m))):
+            raise ValueError("disturbance must be finite")
+        self.P[:, I_FD] = f
+        self.P[:, I_MD] = m
+        self.f_dist, self.m_dist = f, m
+
     def _fill_reference(self, ref: NmpcReference, q_now: np.ndarray) -> None:
         P = self.P
+        q_ref, u_ff = ref.q, ref.u_ff
+        if self.f_dist.any() or self.m_dist.any():
+            T = np.concatenate([u_ff[:, 3], u_ff[-1:, 3]])
+            q_ref, T_new = tilt_for_force(q_ref, T, self.f_dist)
+            u_ff = np.concatenate([u_ff[:, :3] - self.m_dist[None, :], T_new[:-1, None]], axis=1)
         P[:, I_R] = ref.r
-        P[:, I_Q] = limit_lead(q_now, ref.q, self.p.max_q_lead_rad)
+        P[:, I_Q] = limit_lead(q_now, q_ref, self.p.max_q_lead_rad)
         P[:, I_V] = ref.v
         P[:, I_W] = ref.w
-        P[:-1, I_U] = ref.u_ff
+        P[:-1, I_U] = u_ff
 
     def _warm_start(self, x0: np.ndarray | None, ref: NmpcReference) -> None:
         Xw, Uw = self._Xw, self._Uw

@@ -68,8 +68,9 @@ def ca_minus(x1, x0):
     return ca.vertcat(x1[0:3] - x0[0:3], dth, x1[7:10] - x0[7:10], x1[10:13] - x0[10:13])
 
 
-def ca_xdot(x, u, mass, J):
-    """Continuous dynamics eq 4.1 (J is the 3-vector of principal inertias)."""
+def ca_xdot(x, u, mass, J, f_W=None, m_B=None):
+    """Continuous dynamics eq 4.1 (J is the 3-vector of principal inertias), plus an external force
+    f_W (world, N) and moment m_B (body, N m) when given (the disturbance observer's, issue 19)."""
     q = x[3:7]
     v = x[7:10]
     w = x[10:13]
@@ -78,19 +79,23 @@ def ca_xdot(x, u, mass, J):
     qdot = 0.5 * ca_qmul(q, ca.vertcat(w, 0))
     C = ca_qmat(q)
     vdot = C[:, 2] * (T / mass) + ca.DM([0, 0, -G])
+    if f_W is not None:
+        vdot = vdot + f_W / mass
     Jw = ca.vertcat(J[0] * w[0], J[1] * w[1], J[2] * w[2])
     wxJw = ca.cross(w, Jw)
+    if m_B is not None:
+        M = M + m_B
     wdot = ca.vertcat((M[0] - wxJw[0]) / J[0], (M[1] - wxJw[1]) / J[1], (M[2] - wxJw[2]) / J[2])
     return ca.vertcat(v, qdot, vdot, wdot)
 
 
-def ca_rk4(x, u, dt, mass, J, steps: int = 1):
+def ca_rk4(x, u, dt, mass, J, steps: int = 1, f_W=None, m_B=None):
     h = dt / steps
     for _ in range(steps):
-        k1 = ca_xdot(x, u, mass, J)
-        k2 = ca_xdot(x + 0.5 * h * k1, u, mass, J)
-        k3 = ca_xdot(x + 0.5 * h * k2, u, mass, J)
-        k4 = ca_xdot(x + h * k3, u, mass, J)
+        k1 = ca_xdot(x, u, mass, J, f_W, m_B)
+        k2 = ca_xdot(x + 0.5 * h * k1, u, mass, J, f_W, m_B)
+        k3 = ca_xdot(x + 0.5 * h * k2, u, mass, J, f_W, m_B)
+        k4 = ca_xdot(x + h * k3, u, mass, J, f_W, m_B)
         x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
     q = x[3:7] / ca.sqrt(ca.dot(x[3:7], x[3:7]))
     return ca.vertcat(x[0:3], q, x[7:13])

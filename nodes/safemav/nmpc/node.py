@@ -33,6 +33,7 @@ from safemav.common.rosnode import ERROR, OK, QOS_STREAM, WARN, SafemavNode, fin
 from safemav.recovery.policy import RecoveryParams, RecoveryPolicy, apply_nmpc
 
 from .core import Nmpc, NmpcReference
+from .disturbance import DisturbanceObserver
 from .params import NmpcParams
 
 
@@ -70,6 +71,11 @@ class NmpcNode(SafemavNode):
                                        p.vehicle.propulsion.t_hyst_s)
         self.grid = StampGrid(1.0 / self.p.rate_hz)
         self.timer = self.create_timer(0.05, self._watchdog)
+        # offset-free NMPC (issue 19): an external force/moment estimate in the prediction model
+        self.obs = (DisturbanceObserver(p.disturbance, p.vehicle.mass_kg, p.vehicle.inertia_kgm2)
+                    if p.disturbance.enabled else None)
+        self._u_last = np.array([0.0, 0.0, 0.0, p.vehicle.hover_thrust_n])
+        self._z_ground: float | None = None
         self._path_every = max(1, int(round(self.p.rate_hz / self.p.path_rate_hz)))
         self.diag.set("backend", getattr(self.core, "backend", "?"))
 
@@ -128,7 +134,29 @@ class NmpcNode(SafemavNode):
             self.diag.count("stale_state_checks")
             self.diag.status(WARN, "no fresh odometry: not commanding")
 
+    def _update_disturbance(self, t: float) -> None:
+        """The observer learns in the air only (on the ground the contact is no disturbance: held), and in
+        healthy flight only: a motor failure resets it to zero for the rest of the flight."""
+        if self.obs is None:
+            return
+        z = float(self.x[2])
+        self._z_ground = z if self._z_ground is None else min(self._z_ground, z)
+        if self.recovery.stage != "healthy":
+            # after a motor failure the recovery's own model (its input box, its weights) acts alone: the
+            # observer learning the five-motor vehicle in the second stage crashed it (showcase, seed 1)
+            if self.obs.initialised or self.core.f_dist.any() or self.core.m_dist.any():
+                self.obs.reset()
+                self.core.set_disturbance(np.zeros(3), np.zeros(3))
+            return
+        airborne = z - self._z_ground > self.p.disturbance.min_height_m
+        f_W, m_B = self.obs.update(t, self.x[7:10], self.x[10:13], self.x[3:7], self._u_last, airborne)
+        self.core.set_disturbance(f_W, m_B)
+        if self.tick % 100 == 0:
+            self.diag.set("disturbance_f_W_n", [round(float(v), 2) for v in f_W])
+            self.diag.set("disturbance_m_B_nm", [round(float(v), 3) for v in m_B])
+
     def _tick(self, stamp, t: float) -> None:
+        self._update_disturbance(t)
         if self.recovery.stage == "stabilise":
             ch = self.recovery.update(self.now_s(), self.x[10:13], self.x[3:7])
             if ch is not None:
@@ -150,6 +178,7 @@ class NmpcNode(SafemavNode):
             self.diag.status(OK, "ok")
         u = sol.u0
         if finite(u):
+            self._u_last = np.clip(u, self.core.u_min, self.core.u_max)
             w = WrenchStamped()
             w.header.stamp = stamp
             w.header.frame_id = T.BODY_FRAME

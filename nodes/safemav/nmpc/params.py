@@ -13,6 +13,8 @@ from safemav.common import params as P
 from safemav.common.params import param, section
 from safemav.common.vehicle import Vehicle, allocation_matrix
 
+from .disturbance import DisturbanceParams
+
 import numpy as np
 
 
@@ -73,6 +75,7 @@ class NmpcParams:
                                       "(avoids the zero gradient of eq 4.3d at 180 deg)")
     deadline_ms: float = param(10.0, gt=0, hi=1000, unit="ms", doc="overrun -> fallback")
     solver: NmpcSolver = section(NmpcSolver)
+    disturbance: DisturbanceParams = section(DisturbanceParams)   # offset-free NMPC (issue 19)
 
     def validate(self):
         if any(lo >= hi for lo, hi in zip(self.u_min, self.u_max)):
