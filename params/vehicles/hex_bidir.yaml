@@ -27,13 +27,15 @@
 sim:
   ros__parameters:
     plant:
-      mass_scale: 1.0
+      # The plant is NOT the controllers' model (issue 19): what a real build of this vehicle differs by
+      # from Table 4.2, ASSUMED magnitudes of a careful lab build. The controllers keep the nominal model.
+      mass_scale: 1.04                     # +4 %: cables, markers, a heavier battery than weighed
       inertia_kgm2: [0.033, 0.035, 0.067]  # ASSUMED: physical tensor within 5 % of Table 4.2 (Jz < Jx + Jy)
-      inertia_products_kgm2: [0.0, 0.0, 0.0]
-      com_offset_m: [0.0, 0.0, 0.0]
+      inertia_products_kgm2: [0.0006, -0.0004, 0.0003]   # an asymmetric payload (NUC, battery strap)
+      com_offset_m: [0.012, -0.008, 0.004] # ~1.5 cm: battery and NUC placement
       rotor_height_m: 0.03                 # ASSUMED: rotor plane 3 cm above the CoM
-      k_T_scale: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
-      k_M_scale: 1.0
+      k_T_scale: [1.04, 0.95, 1.02, 0.97, 1.05, 0.96]    # +-5 %: propeller and motor spread
+      k_M_scale: 1.08                      # +8 %: drag torque from a test stand is optimistic
       seed: 0
       motors:
         tau_up_s: 0.030                    # ASSUMED: ~30 ms first-order spin-up
@@ -77,6 +79,8 @@ sim:
         enabled: true
         rate_hz: 100.0                     # thesis: mocap 100 Hz
         latency_s: 0.008                   # ASSUMED: Vicon + network
+        latency_jitter_s: 0.004            # ASSUMED: Wi-Fi to the onboard computer, 0-4 ms more
+        stamp_error_s: 0.001               # ASSUMED: mocap PC and NUC clocks agree to ~1 ms (chrony)
         pos_noise_m: 5.0e-4                # ASSUMED
         att_noise_rad: 2.0e-3              # ASSUMED
         r_BV_m: [0.0, 0.0, 0.0]

@@ -41,7 +41,8 @@ def test_vehicle_file_loads_and_hovers(name):
     p.set_state(r_WB=[0, 0, 3.0], on_ground=False)
     for _ in range(600):
         p.step_thrust(0.001, np.full(6, f_h))
-    assert p.state.f.sum() == pytest.approx(p.mass_kg * G, rel=1e-6)
+    # the plant gives what was commanded up to its deliberate per-motor thrust mismatch (issue 19)
+    assert p.state.f.sum() == pytest.approx(f_h * sum(cfg.plant.k_T_scale), rel=1e-6)
 
 
 def _assumed_keys(cls, prefix=""):

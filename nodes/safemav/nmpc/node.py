@@ -76,6 +76,7 @@ class NmpcNode(SafemavNode):
                     if p.disturbance.enabled else None)
         self._u_last = np.array([0.0, 0.0, 0.0, p.vehicle.hover_thrust_n])
         self._z_ground: float | None = None
+        self._obs_stage = "healthy"
         self._path_every = max(1, int(round(self.p.rate_hz / self.p.path_rate_hz)))
         self.diag.set("backend", getattr(self.core, "backend", "?"))
 
@@ -135,21 +136,26 @@ class NmpcNode(SafemavNode):
             self.diag.status(WARN, "no fresh odometry: not commanding")
 
     def _update_disturbance(self, t: float) -> None:
-        """The observer learns in the air only (on the ground the contact is no disturbance: held), and in
-        healthy flight only: a motor failure resets it to zero for the rest of the flight."""
+        """The observer learns in the air only (on the ground the contact is no disturbance: held). A motor
+        failure resets it; it is off while the recovery stabilises, and from the recovery's second stage
+        on it gives the force only."""
         if self.obs is None:
             return
         z = float(self.x[2])
         self._z_ground = z if self._z_ground is None else min(self._z_ground, z)
-        if self.recovery.stage != "healthy":
-            # after a motor failure the recovery's own model (its input box, its weights) acts alone: the
-            # observer learning the five-motor vehicle in the second stage crashed it (showcase, seed 1)
-            if self.obs.initialised or self.core.f_dist.any() or self.core.m_dist.any():
-                self.obs.reset()
-                self.core.set_disturbance(np.zeros(3), np.zeros(3))
+        stage = self.recovery.stage
+        if stage != self._obs_stage:             # a motor failed, or the attitude recovered: start afresh
+            self._obs_stage = stage
+            self.obs.reset()
+            self.core.set_disturbance(np.zeros(3), np.zeros(3))
+        if stage == "stabilise":                 # the recovery's first stage acts on its own model alone
             return
         airborne = z - self._z_ground > self.p.disturbance.min_height_m
         f_W, m_B = self.obs.update(t, self.x[7:10], self.x[10:13], self.x[3:7], self._u_last, airborne)
+        if stage != "healthy":
+            # five motors: the yaw moment the allocation cannot give reads as a yaw disturbance, and taking
+            # it (all three axes) crashed the showcase; roll and pitch (a CoM offset) and the force stay
+            m_B = np.array([m_B[0], m_B[1], 0.0])
         self.core.set_disturbance(f_W, m_B)
         if self.tick % 100 == 0:
             self.diag.set("disturbance_f_W_n", [round(float(v), 2) for v in f_W])

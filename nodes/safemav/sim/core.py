@@ -83,7 +83,7 @@ class ImuSample:
 @dataclass
 class MocapSample:
     seq: int
-    t_capture: float          # when the pose was true (the stamp to publish)
+    t_capture: float          # the stamp to publish: when the pose was true, up to Mocap.stamp_error_s
     t_available: float        # when it reaches the computer (t_capture + latency)
     r_WV: np.ndarray          # (3,) marker frame V position in W
     q_WV: np.ndarray          # (4,) marker frame orientation
@@ -391,7 +391,11 @@ class Plant:
         if q_WV[3] < 0:
             q_WV = -q_WV
         self._mocap_seq += 1
-        self._mocap_queue.append(MocapSample(self._mocap_seq, t, t + mc.latency_s, r_WV, q_WV))
+        t_stamp = t + (self._rng.normal(0.0, mc.stamp_error_s) if mc.stamp_error_s > 0 else 0.0)
+        t_avail = t + mc.latency_s + (self._rng.uniform(0.0, mc.latency_jitter_s) if mc.latency_jitter_s > 0 else 0.0)
+        if self._mocap_queue:                      # a network delivers in order
+            t_avail = max(t_avail, self._mocap_queue[-1].t_available)
+        self._mocap_queue.append(MocapSample(self._mocap_seq, t_stamp, max(t_avail, t_stamp), r_WV, q_WV))
 
     # ------------------------------------------------------------------ outputs
     @property

@@ -111,6 +111,11 @@ class Mocap:
     latency_s: float = param(0.008, lo=0, hi=0.5, unit="s", assumed=True, doc="Vicon + network latency")
     pos_noise_m: float = param(5.0e-4, lo=0, hi=0.5, unit="m", assumed=True)
     att_noise_rad: float = param(2.0e-3, lo=0, hi=0.5, unit="rad", assumed=True)
+    latency_jitter_s: float = param(0.0, lo=0, hi=0.1, unit="s", assumed=True,
+                                    doc="extra delivery latency, uniform in [0, this] per sample (network)")
+    stamp_error_s: float = param(0.0, lo=0, hi=0.05, unit="s", assumed=True,
+                                 doc="the stamp is the capture time up to this (1 sigma): clocks of the "
+                                     "mocap PC and the onboard computer are synchronised, not identical")
     r_BV_m: tuple[float, ...] = param([0.0, 0.0, 0.0], length=3, lo=-1, hi=1, unit="m",
                                       doc="marker frame V origin in B (calibration r_SV of eq 2.23 when S = B)")
     q_BV: tuple[float, ...] = param([0.0, 0.0, 0.0, 1.0], length=4, lo=-1, hi=1, doc="marker frame orientation")
