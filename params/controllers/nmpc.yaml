@@ -19,6 +19,13 @@ nmpc:
     # CoM offset 131.7 -> 1.1 mm in x. Off on the ground (min_height_m) and after a motor failure.
     disturbance:
       enabled: true
+    # ASSUMED: a command acts ~6 ms after the state it was computed from (real time here: IMU -> wire
+    # 2.3 ms median, then the flight controller's next 250 Hz mixer step; lockstep models 4 ms). The NMPC
+    # starts from the state predicted that far. Showcase seed 1 against the mismatched plant, real time:
+    # without it the five-motor flight flipped at a square corner (1 of 2 runs; lockstep with 12 ms of
+    # link delay too), with it RMSE 0.065 m, detection 0.060 s, altitude loss 0.150/0.195 m in 2 runs
+    # (lockstep 0.066 m, 0.070 s, 0.162 m).
+    delay_compensation_s: 0.006
     deadline_ms: 40.0                      # core fallback only beyond this; ticks over 10 ms are counted as misses
     state_timeout_s: 0.1
     # Healthy flight uses positive thrust only (allocation: healthy_bidirectional false), so the 4-D

@@ -112,3 +112,24 @@ def test_thesis_step_still_settles_with_the_observer(nmpc, case):
     assert tr.settled and tr.settle_time_s < 2.5, tr.settle_time_s
     assert tr.pos_err[-1] < 0.01 and not tr.fallback.any()
     nmpc.set_disturbance(np.zeros(3), np.zeros(3))
+
+
+def test_delay_compensation_predicts_the_state_under_the_command_in_force():
+    """safemav.nmpc.model.predict: constant inputs over tau, against the closed forms."""
+    from safemav.nmpc.model import predict
+    m, J = 1.871, np.array([0.032, 0.034, 0.062])
+    x = np.zeros(13)
+    x[6] = 1.0
+    x[0:3] = [1.0, 2.0, 3.0]
+    x[7:10] = [0.5, 0.0, -0.2]
+    u = np.array([0.0, 0.0, 0.0, 1.2 * m * G])               # 0.2 g up
+    tau = 0.006
+    xp = predict(x, u, tau, m, J)
+    np.testing.assert_allclose(xp[7:10], x[7:10] + [0, 0, 0.2 * G * tau], atol=1e-12)
+    np.testing.assert_allclose(xp[0:3], x[0:3] + x[7:10] * tau + 0.5 * np.array([0, 0, 0.2 * G]) * tau ** 2,
+                               atol=1e-12)
+    # a roll moment spins it up: w = M / J tau; and a world force adds f / m tau
+    xp = predict(x, np.array([0.1, 0.0, 0.0, m * G]), tau, m, J, f_W=np.array([0.0, 1.0, 0.0]))
+    assert xp[10] == pytest.approx(0.1 / J[0] * tau, rel=1e-6)
+    assert xp[8] == pytest.approx(1.0 / m * tau, rel=1e-3)
+    np.testing.assert_array_equal(predict(x, u, 0.0, m, J), x)

@@ -103,8 +103,9 @@ def ca_rk4(x, u, dt, mass, J, steps: int = 1, f_W=None, m_B=None):
 
 # ------------------------------------------------------------------ numpy plant (closed loop)
 
-def xdot(x: np.ndarray, u: np.ndarray, mass: float, J: np.ndarray) -> np.ndarray:
-    """eq 4.1 with a full (3×3) or diagonal (3,) inertia; numpy, no allocation-heavy helpers."""
+def xdot(x: np.ndarray, u: np.ndarray, mass: float, J: np.ndarray, f_W=None, m_B=None) -> np.ndarray:
+    """eq 4.1 with a full (3×3) or diagonal (3,) inertia (and an external world force f_W / body
+    moment m_B when given); numpy, no allocation-heavy helpers."""
     J = np.asarray(J, dtype=float)
     Jm = np.diag(J) if J.ndim == 1 else J
     qx, qy, qz, qw = x[3], x[4], x[5], x[6]
@@ -116,15 +117,32 @@ def xdot(x: np.ndarray, u: np.ndarray, mass: float, J: np.ndarray) -> np.ndarray
                            -qx * wx - qy * wy - qz * wz])
     zb = np.array([2 * (qx * qz + qy * qw), 2 * (qy * qz - qx * qw), 1 - 2 * (qx * qx + qy * qy)])
     vdot = zb * (u[3] / mass) + np.array([0.0, 0.0, -G])
-    wdot = np.linalg.solve(Jm, u[0:3] - np.cross(w, Jm @ w))
+    M = u[0:3]
+    if f_W is not None:
+        vdot = vdot + np.asarray(f_W) / mass
+    if m_B is not None:
+        M = M + np.asarray(m_B)
+    wdot = np.linalg.solve(Jm, M - np.cross(w, Jm @ w))
     return np.concatenate([x[7:10], qdot, vdot, wdot])
 
 
-def rk4(x: np.ndarray, u: np.ndarray, dt: float, mass: float, J: np.ndarray) -> np.ndarray:
-    k1 = xdot(x, u, mass, J)
-    k2 = xdot(x + 0.5 * dt * k1, u, mass, J)
-    k3 = xdot(x + 0.5 * dt * k2, u, mass, J)
-    k4 = xdot(x + dt * k3, u, mass, J)
+def rk4(x: np.ndarray, u: np.ndarray, dt: float, mass: float, J: np.ndarray, f_W=None, m_B=None) -> np.ndarray:
+    k1 = xdot(x, u, mass, J, f_W, m_B)
+    k2 = xdot(x + 0.5 * dt * k1, u, mass, J, f_W, m_B)
+    k3 = xdot(x + 0.5 * dt * k2, u, mass, J, f_W, m_B)
+    k4 = xdot(x + dt * k3, u, mass, J, f_W, m_B)
     xn = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
     xn[3:7] /= np.linalg.norm(xn[3:7])
     return xn
+
+
+def predict(x: np.ndarray, u: np.ndarray, tau_s: float, mass: float, J, f_W=None, m_B=None,
+            h_max_s: float = 0.0025) -> np.ndarray:
+    """The state tau_s later under a constant input u (RK4 steps of at most h_max_s): the NMPC's delay
+    compensation starts from it (the command being computed acts only then)."""
+    if tau_s <= 0:
+        return np.array(x, dtype=float)
+    n = max(1, int(np.ceil(tau_s / h_max_s)))
+    for _ in range(n):
+        x = rk4(x, u, tau_s / n, mass, J, f_W, m_B)
+    return x

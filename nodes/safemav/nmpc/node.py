@@ -33,6 +33,7 @@ from safemav.common.rosnode import ERROR, OK, QOS_STREAM, WARN, SafemavNode, fin
 from safemav.recovery.policy import RecoveryParams, RecoveryPolicy, apply_nmpc
 
 from .core import Nmpc, NmpcReference
+from .model import predict
 from .disturbance import DisturbanceObserver
 from .params import NmpcParams
 
@@ -42,6 +43,10 @@ class NmpcNodeParams(NmpcParams):
     rate_hz: float = param(100.0, gt=0, hi=1000, unit="Hz")
     state_timeout_s: float = param(0.1, gt=0, hi=5, unit="s", doc="older odometry → stop commanding")
     path_rate_hz: float = param(10.0, gt=0, hi=100, unit="Hz")
+    delay_compensation_s: float = param(0.0, lo=0, hi=0.05, unit="s", assumed=True,
+                                        doc="expected time from the state's stamp until the command acts "
+                                            "(link to the flight controller, its mixer step): the NMPC starts "
+                                            "from the state predicted that far with the command in force")
     tick_deadline_ms: float = param(10.0, gt=0, hi=1000, unit="ms",
                                     doc="a solve longer than this is a deadline miss (counted, reported)")
     recovery: RecoveryParams = section(RecoveryParams)
@@ -76,6 +81,7 @@ class NmpcNode(SafemavNode):
                     if p.disturbance.enabled else None)
         self._u_last = np.array([0.0, 0.0, 0.0, p.vehicle.hover_thrust_n])
         self._z_ground: float | None = None
+        self._mass, self._J = p.vehicle.mass_kg, np.asarray(p.vehicle.inertia_kgm2, dtype=float)
         self._obs_stage = "healthy"
         self._path_every = max(1, int(round(self.p.rate_hz / self.p.path_rate_hz)))
         self.diag.set("backend", getattr(self.core, "backend", "?"))
@@ -167,12 +173,17 @@ class NmpcNode(SafemavNode):
             ch = self.recovery.update(self.now_s(), self.x[10:13], self.x[3:7])
             if ch is not None:
                 self._apply_recovery(ch[0], "attitude recovered")
+        # the command computed now acts delay_compensation_s later: start from the state then, reached with
+        # the command in force until then (the model with the disturbance estimate)
+        tau = self.p.delay_compensation_s
+        x0 = predict(self.x, self._u_last, tau, self._mass, self._J, self.core.f_dist, self.core.m_dist)
+        t0 = t + tau
         if self.ref is None:
             ref = NmpcReference.hover(self.x[0:3], 0.0, self.p)
         else:
             ts, r, q, v, w, uff = self.ref
-            ref = NmpcReference.from_samples(t, ts, r, self.p, q=q, v=v, w=w, u_ff=uff)
-        sol = self.core.solve(self.x, ref)
+            ref = NmpcReference.from_samples(t0, ts, r, self.p, q=q, v=v, w=w, u_ff=uff)
+        sol = self.core.solve(x0, ref)
         self.tick += 1
         missed = sol.solve_time_ms > self.p.tick_deadline_ms
         self.misses += int(missed)
