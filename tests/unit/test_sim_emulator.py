@@ -547,3 +547,17 @@ def test_a_peer_stamping_with_its_own_clock_does_not_take_over_the_lockstep_gate
     emu.handle_datagram(tx.set_actuator_control_target_encode(int(round(emu.t * 1e6)), 0, 1, 1,
                                                               [0.0] * 8).pack(tx))
     assert emu._stamped_stream and emu.stats["foreign_stamps"] == 2
+
+
+def test_every_mocap_sample_reaches_a_tick_even_with_latency_jitter():
+    """With delivery jitter two samples can arrive within one 10 ms tick: TickInfo.mocaps has both (the
+    sim node publishes each; it had published only the newest, and /mocap/pose ran at 75 Hz)."""
+    from safemav.sim.schema import PlantParams
+    pp = PlantParams()
+    pp = dataclasses.replace(pp, mocap=dataclasses.replace(pp.mocap, latency_jitter_s=0.004, stamp_error_s=0.001))
+    seen = []
+    emu = Px4Emulator(Plant(plant=pp, seed=3), udp=None, bind=None,
+                      on_tick=lambda info: seen.extend(m.seq for m in info.mocaps))
+    for _ in range(300):
+        emu.tick()
+    assert len(seen) >= 295 and seen == list(range(seen[0], seen[0] + len(seen))), seen[:20]

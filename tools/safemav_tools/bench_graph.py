@@ -40,6 +40,11 @@ VARIANTS = {
     "realtime": [],
     "baseline": ["--split", "--executor", "single"],
 }
+# on request only (SAFEMAV_BENCH_GRAPH_VARIANTS): the real-time layout with the thesis NMPC (no disturbance
+# observer, no delay compensation), to see what the offset-free NMPC costs
+EXTRA_VARIANTS = {
+    "thesis_nmpc": ["--set", "nmpc.disturbance.enabled=false", "--set", "nmpc.delay_compensation_s=0.0"],
+}
 
 
 def _cpu_s(pid: int) -> float | None:
@@ -157,7 +162,7 @@ def bench(name: str = "graph", quick: bool = False) -> dict:
                  "loadavg_1min_at_start": os.getloadavg()[0], "out": str(tmp)}
     variants = {}
     only = [v for v in os.environ.get("SAFEMAV_BENCH_GRAPH_VARIANTS", "").split(",") if v]
-    for vname, extra in VARIANTS.items():
+    for vname, extra in {**VARIANTS, **{k: v for k, v in EXTRA_VARIANTS.items() if k in only}}.items():
         if only and vname not in only:
             continue
         print(f"bench graph: flying {vname} for {duration:.0f} s ...", file=sys.stderr, flush=True)

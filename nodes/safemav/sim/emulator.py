@@ -130,6 +130,7 @@ class TickInfo:
     armed: bool
     mode: str
     motor_cmd: np.ndarray             # last normalised motor commands (6,)
+    mocaps: tuple = ()                # every sample that became available during this tick, oldest first
 
 
 _SETPOINT_IDS = {mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET,
@@ -379,7 +380,7 @@ class Px4Emulator:
         b = P.battery()
         fcu.supervise(P.t, st, st.on_ground, st.crashed, b.remaining, b.voltage_v)
         self._flush_events()
-        mocap_new = None
+        mocap_new = []
         for _ in range(self._steps_per_tick):
             if self._step_i % self.p.rate_loop_divisor == 0:
                 st = P.state
@@ -394,11 +395,12 @@ class Px4Emulator:
             m = P.mocap()
             if m is not None and m.seq != self._mocap_seq:
                 self._mocap_seq = m.seq
-                mocap_new = m
+                mocap_new.append(m)          # with latency jitter two can arrive in one tick: keep both
         self._periodic(P.t)
         self._t_tick_end = P.t
         self.stats["ticks"] += 1
-        info = TickInfo(P.t, P.state, mocap_new, P.battery(), fcu.armed, fcu.mode_name, self._cmd.copy())
+        info = TickInfo(P.t, P.state, mocap_new[-1] if mocap_new else None, P.battery(), fcu.armed, fcu.mode_name,
+                        self._cmd.copy(), tuple(mocap_new))
         if self.on_tick is not None:
             try:
                 self.on_tick(info)

@@ -147,25 +147,27 @@ class SimNode(SafemavNode):
     # called in the emulator thread after every 10 ms tick
     def _on_tick(self, info: TickInfo) -> None:
         stamp = s_to_stamp(info.t)
-        m = None
+        poses = []
         d = self.p.mocap_dropout
-        if info.mocap is not None and d.duration_s > 0 and d.at_s <= info.mocap.t_capture < d.at_s + d.duration_s:
-            self.diag.count("mocap_dropped")        # the lab's motion-capture link is out
-        elif info.mocap is not None:
+        for mc in info.mocaps or ((info.mocap,) if info.mocap is not None else ()):
+            if d.duration_s > 0 and d.at_s <= mc.t_capture < d.at_s + d.duration_s:
+                self.diag.count("mocap_dropped")        # the lab's motion-capture link is out
+                continue
             m = PoseStamped()
-            m.header.stamp = s_to_stamp(info.mocap.t_capture)
+            m.header.stamp = s_to_stamp(mc.t_capture)
             m.header.frame_id = T.WORLD_FRAME
-            m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(x) for x in info.mocap.r_WV)
+            m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(x) for x in mc.r_WV)
             o = m.pose.orientation
-            o.x, o.y, o.z, o.w = (float(x) for x in info.mocap.q_WV)
+            o.x, o.y, o.z, o.w = (float(x) for x in mc.q_WV)
+            poses.append(m)
         if self.p.lockstep and not self.p.realtime:
-            # lockstep: /clock and the pose go out when the next tick starts, i.e. once the setpoint computed
-            # from this tick's IMU has arrived, and that tick waits until the estimator has taken the pose:
+            # lockstep: /clock and the poses go out when the next tick starts, i.e. once the setpoint computed
+            # from this tick's IMU has arrived, and that tick waits until the estimator has taken them:
             # the onboard graph sees IMU, clock and pose in the same order on every machine (issue 18)
-            self.emu.call(lambda t=info.t, m=m: self._next_tick_lockstep(t, m))
+            self.emu.call(lambda t=info.t, ps=tuple(poses): self._next_tick_lockstep(t, ps))
         else:
             self._publish_clock(info.t)
-            if m is not None:
+            for m in poses:
                 self._deliver_pose(m)
         self._n += 1
         if self.arm is not None:
@@ -209,14 +211,16 @@ class SimNode(SafemavNode):
         self.mocap_pub.publish(m)
         trace.record("sim/mocap_published", m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
 
-    def _next_tick_lockstep(self, t_clock: float, m: PoseStamped | None) -> None:
-        """At the start of a lockstep tick: publish the clock and the pose of the tick before, then wait
-        (wall time, at most emulator.lockstep_timeout_s) until the estimator echoes the pose's stamp on
+    def _next_tick_lockstep(self, t_clock: float, poses) -> None:
+        """At the start of a lockstep tick: publish the clock and the poses of the tick before, then wait
+        (wall time, at most emulator.lockstep_timeout_s) until the estimator echoes the last one's stamp on
         /sim/lockstep/pose (``lockstep_pose_echo``; otherwise it only publishes)."""
         self._publish_clock(t_clock)
-        if m is None:
+        if not poses:
             return
-        self._deliver_pose(m)
+        for m in poses:
+            self._deliver_pose(m)
+        m = poses[-1]
         if not self.p.lockstep_pose_echo:
             return
         t_pose = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
