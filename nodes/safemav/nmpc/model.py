@@ -5,6 +5,8 @@ Tangent (error) state dx = [dr, dtheta, dv, dw] (12) with q = q_bar ⊗ Exp(dthe
 """
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 
@@ -136,13 +138,33 @@ def rk4(x: np.ndarray, u: np.ndarray, dt: float, mass: float, J: np.ndarray, f_W
     return xn
 
 
-def predict(x: np.ndarray, u: np.ndarray, tau_s: float, mass: float, J, f_W=None, m_B=None,
-            h_max_s: float = 0.0025) -> np.ndarray:
-    """The state tau_s later under a constant input u (RK4 steps of at most h_max_s): the NMPC's delay
-    compensation starts from it (the command being computed acts only then)."""
+def predict(x: np.ndarray, u: np.ndarray, tau_s: float, mass: float, J, f_W=None, m_B=None) -> np.ndarray:
+    """The state tau_s later under a constant input u: the NMPC's delay compensation starts from it (the
+    command being computed acts only then). Second order in tau (exact for a constant acceleration and
+    angular acceleration): r + v tau + a tau^2 / 2, v + a tau, w + wdot tau, q (x) Exp(w tau + wdot tau^2 / 2);
+    for the few milliseconds of a link's latency, and ~10x cheaper than RK4 steps (issue 18)."""
+    x = np.array(x, dtype=float)
     if tau_s <= 0:
-        return np.array(x, dtype=float)
-    n = max(1, int(np.ceil(tau_s / h_max_s)))
-    for _ in range(n):
-        x = rk4(x, u, tau_s / n, mass, J, f_W, m_B)
+        return x
+    J = np.asarray(J, dtype=float)
+    Jd = J if J.ndim == 1 else np.diag(J)
+    qx, qy, qz, qw = x[3], x[4], x[5], x[6]
+    T = u[3] / mass
+    a = np.array([2 * (qx * qz + qy * qw) * T, 2 * (qy * qz - qx * qw) * T, (1 - 2 * (qx * qx + qy * qy)) * T - G])
+    if f_W is not None:
+        a = a + np.asarray(f_W, dtype=float) / mass
+    w = x[10:13]
+    M = np.asarray(u[0:3], dtype=float) if m_B is None else np.asarray(u[0:3], dtype=float) + np.asarray(m_B)
+    Jw = Jd * w
+    wdot = (M - np.array([w[1] * Jw[2] - w[2] * Jw[1], w[2] * Jw[0] - w[0] * Jw[2], w[0] * Jw[1] - w[1] * Jw[0]])) / Jd
+    h2 = 0.5 * tau_s * tau_s
+    x[0:3] += x[7:10] * tau_s + a * h2
+    x[7:10] += a * tau_s
+    th = w * tau_s + wdot * h2                      # body-frame rotation vector over tau
+    ang = math.sqrt(th @ th)
+    s_ = 0.5 if ang < 1e-9 else math.sin(0.5 * ang) / ang
+    dx, dy, dz, dw = th[0] * s_, th[1] * s_, th[2] * s_, math.cos(0.5 * ang)
+    x[3:7] = [qw * dx + qx * dw + qy * dz - qz * dy, qw * dy - qx * dz + qy * dw + qz * dx,
+              qw * dz + qx * dy - qy * dx + qz * dw, qw * dw - qx * dx - qy * dy - qz * dz]
+    x[10:13] = w + wdot * tau_s
     return x

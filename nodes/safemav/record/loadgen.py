@@ -53,6 +53,7 @@ GRAPH: dict[str, tuple[str, float]] = {
     T.MISSION_STATE: ("safemav_interfaces/msg/MissionState", 10.0),  # real: 2 Hz + on change (kept 10)
     T.FCU_STATE: ("safemav_interfaces/msg/FcuState", 2.0),
     T.DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", 10.0),   # ~8 nodes at 1 Hz + events
+    T.SIM_LOCKSTEP_POSE: ("std_msgs/msg/Header", 100.0),            # lockstep only: the estimator's pose echo
 }
 
 # QoS depth of the real publishers where it is not QOS_STREAM's (a shallower writer history is the
@@ -86,6 +87,9 @@ def make_message(topic: str, k: int):
     name = type_name.split("/")[-1]
     if hasattr(m, "header"):
         _stamp(m, k, rate)
+    elif name == "Header":
+        t = 1000.0 + k / rate
+        m.stamp.sec, m.stamp.nanosec = int(t), int(round((t - int(t)) * 1e9)) % 1_000_000_000
     if name == "Imu":
         m.header.frame_id = "imu"
         m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = math.sin(x), math.cos(x), x
