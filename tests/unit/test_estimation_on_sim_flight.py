@@ -80,7 +80,11 @@ DROPOUT = (8.0, 8.5)                          # s, poses captured in [t0, t1) ar
 # ---------------------------------------------------------------- configuration
 def sim_config() -> SimConfig:
     cfg = load(SimConfig, [VEHICLE_FILE], "sim")
-    mocap = dataclasses.replace(cfg.plant.mocap, r_BV_m=tuple(R_BV), q_BV=tuple(Q_BV))
+    # the estimator's consistency against the simulated sensor model: poses stamped with their exact
+    # capture time (the vehicle file's stamp error and delivery jitter, issue 19, are not part of that
+    # model; the graph flies with them)
+    mocap = dataclasses.replace(cfg.plant.mocap, r_BV_m=tuple(R_BV), q_BV=tuple(Q_BV), stamp_error_s=0.0,
+                                latency_jitter_s=0.0)
     return dataclasses.replace(cfg, plant=dataclasses.replace(cfg.plant, mocap=mocap))
 
 

@@ -2,12 +2,14 @@
 issue 7 goals — recovered (within 0.2 m and 15 deg), altitude loss <= 0.3 m."""
 import pytest
 
-from safemav.recovery.harness import Case, Setup, run
+from safemav.recovery.harness import PLANT_AS_MODEL, Case, Setup, run
 
 
 @pytest.fixture(scope="module")
 def setup():
-    return Setup()
+    # the recovery logic on the controllers' model; the mismatched plant is flown by the motor-failure
+    # scenarios (tests/scenario/test_motor_failure.py)
+    return Setup(PLANT_AS_MODEL)
 
 
 def test_motor1_hover_recovers(setup):
@@ -51,6 +53,6 @@ def test_isolation_names_the_failed_motor_not_its_neighbours(setup, motor):
 
 def test_plain_ekf_confuses_the_neighbours_on_the_same_data():
     """The case above without the isolation (the test above could fail)."""
-    s = Setup(["fault.isolate=false"])
+    s = Setup(["fault.isolate=false"] + PLANT_AS_MODEL)
     r = run(s, Case(motor=2, scenario="hover", seed=2, imu_noise=True, duration_s=4.0))
     assert r.wrong_motor or not r.detected or r.detect_delay_s > 0.12

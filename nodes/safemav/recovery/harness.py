@@ -26,6 +26,12 @@ from safemav.fault.core import deliverable
 from .policy import RecoveryParams, RecoveryPolicy, apply_allocation, apply_nmpc
 
 ROOT = Path(__file__).resolve().parents[3]
+# The plant as the controllers' model (the vehicle file's deliberate mismatch, issue 19, undone): the
+# harness checks the recovery logic itself; the mismatched plant is flown in the graph (scenarios)
+PLANT_AS_MODEL = ["sim.plant.mass_scale=1.0", "sim.plant.k_T_scale=[1.0,1.0,1.0,1.0,1.0,1.0]",
+                  "sim.plant.k_M_scale=1.0", "sim.plant.com_offset_m=[0.0,0.0,0.0]",
+                  "sim.plant.inertia_products_kgm2=[0.0,0.0,0.0]", "sim.plant.mocap.latency_jitter_s=0.0",
+                  "sim.plant.mocap.stamp_error_s=0.0"]
 FILES = ["params/vehicles/hex_bidir.yaml", "params/controllers/nmpc.yaml", "params/controllers/allocation.yaml",
          "params/controllers/fault.yaml"]
 HOVER_R = np.array([0.0, 0.0, 2.0])
