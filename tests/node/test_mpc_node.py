@@ -99,13 +99,16 @@ def test_hover_gives_a_level_attitude_and_weight_thrust_and_survives_nan(ros):
     assert all(m.thrust_n == pytest.approx(m_kg * G, rel=0.1) for _, m in rig.sp[n0:])
 
     # NaN state: rejected and counted, nothing computed from it, the node keeps running
-    n_sp = len(rig.sp)
+    n_sp, n_solves = len(rig.sp), len(rig.stats)
     for _ in range(20):
         rig.odom([math.nan, 0.0, 1.0])
         ros.spin_for(0.005)
     ros.spin_for(0.05)
     assert rig.node.diag.counters.get("rejected_odometry", 0) >= 20
-    assert len(rig.sp) - n_sp <= 2                     # at most what was already in flight
+    # no solve from it (at most one already in flight); what went out meanwhile is the last good command
+    # repeated by the 100 Hz output until the state goes stale (how many depends on the machine's speed)
+    assert len(rig.stats) - n_solves <= 1
+    assert all(np.all(np.isfinite([m.q_wb.w, m.thrust_n])) for _, m in rig.sp[n_sp:])
     rig.fly(0.5, r)
     assert len(rig.sp) - n_sp >= 20                    # back to commanding on good odometry
     q = rig.sp[-1][1].q_wb
