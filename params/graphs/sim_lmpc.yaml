@@ -6,7 +6,7 @@ params: [vehicles/hex_bidir.yaml, controllers/estimation.yaml, controllers/mpc.y
 # them. `--split` runs the processes below as they are, every topic over DDS (the old layout).
 compose:
   onboard: [link, estimation, control, record]
-local_topics: [/imu, /odometry, /attitude_setpoint, /reference]
+local_topics: [/imu, /odometry, /attitude_setpoint, /reference, /mpc/stats, /fcu/attitude]
 processes:
   - name: sim
     nodes:

@@ -7,7 +7,7 @@ params: [vehicles/hex_bidir.yaml, controllers/estimation.yaml, controllers/nmpc.
 # them. `--split` runs the processes below as they are, every topic over DDS (the old layout).
 compose:
   onboard: [link, estimation, control, record]
-local_topics: [/imu, /odometry, /motor_health, /control/wrench, /motor_commands, /reference]
+local_topics: [/imu, /odometry, /motor_health, /control/wrench, /motor_commands, /reference, /nmpc/stats, /allocation/stats, /fcu/attitude]
 processes:
   - name: sim
     nodes:

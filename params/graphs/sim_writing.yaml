@@ -6,7 +6,7 @@ params: [vehicles/mav_arm.yaml, controllers/estimation.yaml, controllers/allocat
 # them. `--split` runs the processes below as they are, every topic over DDS (the old layout).
 compose:
   onboard: [link, estimation, control, record]
-local_topics: [/imu, /odometry, /control/wrench, /motor_commands, /reference]
+local_topics: [/imu, /odometry, /control/wrench, /motor_commands, /reference, /fcu/attitude]
 processes:
   - name: sim
     nodes:

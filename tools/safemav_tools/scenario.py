@@ -100,7 +100,9 @@ def run_scenario(args) -> int:
         if "target" in node_names:                 # the ground vehicle / camera simulation follows the run's seed
             auto += [f"target.seed={args.seed}"]
         if "recorder" in node_names and not args.no_record:
-            auto += [f"recorder.path={out / 'flight.mcap'}"]
+            # not /clock: every message's log time is the graph clock already, and a replay makes its own
+            # (safemav.record.replay); recorded, it was 100 DDS wake-ups a second in the onboard process
+            auto += [f"recorder.path={out / 'flight.mcap'}", "recorder.exclude=/clock"]
         if real and "mavlink" in node_names:
             auto += [f"mavlink.url={args.mavlink}"]
         if not real and "sim" in node_names and "mavlink" in node_names:
@@ -146,9 +148,17 @@ def run_scenario(args) -> int:
     env.setdefault("SAFEMAV_BRIDGE_KEYS", str(ROOT / ".cache" / "safemav" / "bridge"))
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
 
-    from .supervisor import Supervisor
     launcher = Launcher(procs, env=env, log_dir=out / "logs")
-    sup = Supervisor(use_sim_time=not real, domain_id=int(env["ROS_DOMAIN_ID"]))
+    from .supervisor import RECORDED_STREAMS, Supervisor
+    # the evaluation reads the fast onboard streams from the recording when the recorder keeps them all
+    rec = next((n for p in procs for n in p.nodes if n.name == "recorder"), None)
+    recording = None
+    if rec is not None and not rec.overrides.get("topics"):
+        from safemav.record.params import split_list
+        excluded = split_list(str(rec.overrides.get("exclude", "")))
+        if not any(t in RECORDED_STREAMS or t.startswith("~") for t in excluded):
+            recording = Path(str(rec.overrides.get("path", out / "flight.mcap")))
+    sup = Supervisor(use_sim_time=not real, domain_id=int(env["ROS_DOMAIN_ID"]), recording=recording)
     if real:
         print(f"safemav: flying {name} on the real vehicle via {args.mavlink} → {out} (Ctrl-C lands nothing: "
               "use the ground station's land/abort; Ctrl-C stops the graph and PX4's failsafe takes over)")
@@ -216,6 +226,10 @@ def run_scenario(args) -> int:
     completed = failure is None and not bad_exits
 
     from . import evaluate
+    why = sup.load_recording()            # the fast onboard streams, from the recording (Supervisor)
+    if why:
+        print(f"safemav: {why}: the evaluation lacks the recorded streams ({', '.join(RECORDED_STREAMS)})",
+              file=sys.stderr)
     series = sup.series()
     sup.close()
     try:

@@ -1,17 +1,33 @@
 """The launcher's own node: follows the run (clock, mission, state, health, solver statistics) for the
-progress line and keeps the series the scenario is evaluated on (evaluation data only)."""
+progress line and keeps the series the scenario is evaluated on (evaluation data only).
+
+The onboard graph's fast streams (/odometry and /motor_health at 400 Hz, /motor_commands and the
+solver statistics at 100 Hz) are taken from the flight's recording after the run when there is one (``recording=``), not
+subscribed live: a DDS subscriber in the launcher makes the onboard process serialize and write every
+one of their messages, about a tenth of a core there (issue 18; the 400 Hz chain is handed over
+in-process and goes on DDS only for listeners elsewhere). A vehicle has no launcher; the simulation
+should not load its onboard graph with one. Without a recording (``--no-record``) they are
+subscribed live as before."""
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import numpy as np
 
-from safemav.common.rosconv import motor_health_cdr, odometry_pose_cdr
+from safemav.common.rosconv import motor_commands_cdr, motor_health_cdr, odometry_pose_cdr, solver_stats_cdr
+
+# the recorded streams the evaluation reads (the live subscriptions they replace), and their series
+RECORDED_STREAMS = {"/odometry": "odom", "/motor_health": "health", "/motor_commands": "motors",
+                    "/nmpc/stats": "nmpc", "/allocation/stats": "alloc", "/mpc/stats": "mpc"}
+
+
+_MOTOR_FAILED = re.compile(r"motor (\d+) failed")     # the fault node's detection event (safemav.fault.node)
 
 
 class Supervisor:
-    def __init__(self, use_sim_time: bool, domain_id: int):
+    def __init__(self, use_sim_time: bool, domain_id: int, recording=None):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from nav_msgs.msg import Odometry, Path
@@ -49,16 +65,19 @@ class Supervisor:
         QOS_STREAM = QoSProfile(history=QOS_STREAM.history, depth=1000, reliability=QOS_STREAM.reliability,
                                 durability=QOS_STREAM.durability)
         n.create_subscription(Odometry, T.GROUND_TRUTH, self._on_gt, QOS_STREAM)
-        n.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM, raw=True)
+        self.recording = recording
+        self._failed_events: set[int] = set()      # motors the fault node declared (its /diagnostics events)
+        if recording is None:
+            n.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM, raw=True)
+            n.create_subscription(MotorHealth, T.MOTOR_HEALTH, self._on_health, QOS_STREAM, raw=True)
+            n.create_subscription(MotorCommands, T.MOTOR_COMMANDS, self._on_motors, QOS_STREAM, raw=True)
+            for topic, key in ((T.NMPC_STATS, "nmpc"), (T.ALLOCATION_STATS, "alloc"), (T.MPC_STATS, "mpc")):
+                n.create_subscription(SolverStats, topic, lambda b, key=key: self._on_stats(key, b), QOS_STREAM,
+                                      raw=True)
         n.create_subscription(MultiDOFJointTrajectory, T.REFERENCE, self._on_ref, QOS_STREAM)
-        n.create_subscription(MotorHealth, T.MOTOR_HEALTH, self._on_health, QOS_STREAM, raw=True)
-        n.create_subscription(SolverStats, T.NMPC_STATS, lambda m: self._on_stats("nmpc", m), QOS_STREAM)
-        n.create_subscription(SolverStats, T.ALLOCATION_STATS, lambda m: self._on_stats("alloc", m), QOS_STREAM)
-        n.create_subscription(SolverStats, T.MPC_STATS, lambda m: self._on_stats("mpc", m), QOS_STREAM)
         n.create_subscription(MissionState, T.MISSION_STATE, self._on_mission, QOS_LATCHED)
         n.create_subscription(DiagnosticArray, T.DIAGNOSTICS, self._on_diag, 100)
         n.create_subscription(FcuState, T.FCU_STATE, self._on_fcu, QOS_LATCHED)
-        n.create_subscription(MotorCommands, T.MOTOR_COMMANDS, self._on_motors, QOS_STREAM)
         n.create_subscription(Path, T.NMPC_PATH, self._on_pred, 10)
         self._subscribe_arm(n, T, QOS_STREAM, QOS_LATCHED)
         # landing on a moving target: the ground vehicle's true pose (camera simulation) and the tracker's estimate
@@ -145,10 +164,10 @@ class Supervisor:
         t, h, lo, up, failed = motor_health_cdr(b)
         self.s["health"].append((t, *h.tolist(), *lo.tolist(), *up.tolist(), *failed.astype(float).tolist()))
 
-    def _on_stats(self, key, m):
-        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
-        self.s[key].append((t, m.solve_time_ms, float(m.fallback), float(m.deadline_missed), float(m.iterations),
-                            float(m.deadline_misses), float(m.fallbacks)))
+    def _on_stats(self, key, b: bytes):
+        t, solve_ms, fallback, missed, iterations, misses, fallbacks = solver_stats_cdr(b)
+        self.s[key].append((t, solve_ms, float(fallback), float(missed), float(iterations), float(misses),
+                            float(fallbacks)))
 
     def _on_mission(self, m):
         if m.state != self.mission_state:
@@ -162,13 +181,41 @@ class Supervisor:
                 t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
                 self.s["events"].append((t, st.name[:-6], int.from_bytes(st.level, "little")
                                          if isinstance(st.level, bytes) else int(st.level), st.message))
+                hit = _MOTOR_FAILED.match(st.message)
+                if hit:
+                    self._failed_events.add(int(hit.group(1)))
 
     def _on_fcu(self, m):
         self.s["fcu"].append((self._now(), m.connected, m.armed, m.mode))
 
-    def _on_motors(self, m):
-        t = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
-        self.s["motors"].append((t, *m.thrust_n, *[float(r) for r in m.reversed], *[float(f) for f in m.failed]))
+    def _on_motors(self, b: bytes):
+        t, thrust, rev, failed = motor_commands_cdr(b)
+        self.s["motors"].append((t, *thrust.tolist(), *rev.astype(float).tolist(), *failed.astype(float).tolist()))
+
+    def load_recording(self) -> str | None:
+        """After the run: the recorded fast streams into the evaluation series, exactly as the live
+        subscriptions would have kept them. Returns None, or why the recording could not be read (the
+        series then lack those streams and the evaluation says what it misses)."""
+        if self.recording is None:
+            return None
+        from mcap.reader import make_reader
+
+        from safemav.record.series import bag_files
+        handlers = {"/odometry": self._on_odom, "/motor_health": self._on_health, "/motor_commands": self._on_motors,
+                    "/nmpc/stats": lambda b: self._on_stats("nmpc", b),
+                    "/allocation/stats": lambda b: self._on_stats("alloc", b),
+                    "/mpc/stats": lambda b: self._on_stats("mpc", b)}
+        try:
+            files = [f for f in bag_files(self.recording) if f.is_file()]
+            if not files:
+                return f"no recording at {self.recording}"
+            for f in files:
+                with open(f, "rb") as fh:
+                    for _, ch, msg in make_reader(fh).iter_messages(topics=list(handlers), log_time_order=True):
+                        handlers[ch.topic](msg.data)
+        except Exception as e:  # a truncated file (killed recorder) still gives what it holds
+            return f"reading {self.recording}: {type(e).__name__}: {e}"
+        return None
 
     # ------------------------------------------------------------------ API
     def spin(self, seconds: float) -> None:
@@ -223,6 +270,8 @@ class Supervisor:
         if self.s["health"]:
             f = self.s["health"][-1][19:25]
             failed = " failed " + ",".join(str(i + 1) for i, x in enumerate(f) if x > 0.5) if any(x > 0.5 for x in f) else ""
+        elif self._failed_events:
+            failed = " failed " + ",".join(str(i) for i in sorted(self._failed_events))
         return f"[{bar}] t {t:6.1f}/{duration:g} s {self.mission_state or '-':<9}{pos}{err}{rtf}{failed}"
 
     def series(self) -> dict:

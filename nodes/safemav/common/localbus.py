@@ -31,6 +31,8 @@ import threading
 import traceback
 from typing import Callable, Iterable
 
+from .cdr import serialize
+
 _CURRENT: "LocalBus | None" = None
 
 
@@ -56,12 +58,14 @@ class LocalSubscription:
         self.bus, self.topic_name, self.callback, self.node_name = bus, topic, callback, node_name
         self.kind, self.adapt, self.msg_type = kind, adapt, msg_type
 
-    def take_msg(self, msg) -> None:
+    def take_msg(self, msg, cdr: Callable[[], bytes] | None = None) -> None:
         if self.kind == "msg":
             self.callback(msg)
         elif self.kind == "raw":
-            from rclpy.serialization import serialize_message
-            self.callback(serialize_message(msg))
+            if cdr is None:
+                self.callback(serialize(msg))
+            else:
+                self.callback(cdr())
         else:
             self.callback(self.adapt(msg))
 
@@ -86,9 +90,18 @@ class LocalPublisher:
         self.bus, self.topic_name, self.dds = bus, topic, dds_publisher
 
     def publish(self, msg) -> None:
-        if self.dds.get_subscription_count() > 0:    # a DDS write costs 0.1-0.3 ms here: only for listeners
-            self.dds.publish(msg)
-        self.bus.deliver(self.topic_name, msg)
+        """DDS (when someone outside listens: a DDS write costs 0.1-0.3 ms here) and the local
+        subscribers; the message is serialized at most once, for DDS and the raw subscribers
+        (recorder, bridge) together."""
+        cache: list = []
+
+        def cdr() -> bytes:
+            if not cache:
+                cache.append(serialize(msg))     # the fast types without rclpy's serializer
+            return cache[0]
+        if self.dds.get_subscription_count() > 0:
+            self.dds.publish(cdr())
+        self.bus.deliver(self.topic_name, msg, cdr=cdr)
 
     def publish_adapted(self, native, to_cdr: Callable[[], bytes]) -> None:
         """Publish the topic's native type: local ``adapted`` subscribers get it as it is, everyone
@@ -164,37 +177,39 @@ class LocalBus:
         self._wake = wake
 
     # -------------------------------------------------------------- delivery
-    def deliver(self, topic: str, msg, adapted: bool = False) -> None:
+    def deliver(self, topic: str, msg, adapted: bool = False, cdr: Callable[[], bytes] | None = None) -> None:
+        """``msg`` to the topic's subscribers here (``(native, cdr)`` when ``adapted``); ``cdr()``, when
+        given, returns the message's CDR bytes, made once for every raw subscriber."""
         subs = self._subs.get(topic)
         if not subs:
             return
         if self._owner is not None and threading.get_ident() != self._owner:
-            self._q.put((topic, msg, adapted))
+            self._q.put((topic, msg, adapted, cdr))
             self.queued += 1
             if not self._wake_pending.is_set():
                 self._wake_pending.set()
                 if self._wake is not None:
                     self._wake()
             return
-        self._call(subs, msg, adapted)
+        self._call(subs, msg, adapted, cdr)
 
     def drain(self) -> None:
         """Deliver what other threads published (executor thread)."""
         self._wake_pending.clear()
         while True:
             try:
-                topic, msg, adapted = self._q.get_nowait()
+                topic, msg, adapted, cdr = self._q.get_nowait()
             except queue.Empty:
                 return
-            self._call(self._subs.get(topic, ()), msg, adapted)
+            self._call(self._subs.get(topic, ()), msg, adapted, cdr)
 
-    def _call(self, subs, msg, adapted: bool = False) -> None:
+    def _call(self, subs, msg, adapted: bool = False, cdr: Callable[[], bytes] | None = None) -> None:
         for s in list(subs):
             try:
                 if adapted:
                     s.take_native(*msg)
                 else:
-                    s.take_msg(msg)
+                    s.take_msg(msg, cdr)
                 self.delivered += 1
             except Exception:  # noqa: BLE001 - one subscriber's bug must not starve the others
                 self.errors += 1

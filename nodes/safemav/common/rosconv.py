@@ -30,10 +30,10 @@ def fill_odometry(m, t_stamp, r_WB, q_WB, v_WB, w_B, pose_cov=None, twist_cov=No
     v_B = quat.to_matrix(np.asarray(q_WB, float)).T @ np.asarray(v_WB, float)
     m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.linear.z = (float(x) for x in v_B)
     m.twist.twist.angular.x, m.twist.twist.angular.y, m.twist.twist.angular.z = (float(x) for x in w_B)
-    if pose_cov is not None:
-        m.pose.covariance = [float(x) for x in np.asarray(pose_cov, float).reshape(36)]
+    if pose_cov is not None:      # a float64 array of 36 is taken as it is (no per-element conversion)
+        m.pose.covariance = np.array(pose_cov, dtype=np.float64).reshape(36)
     if twist_cov is not None:
-        m.twist.covariance = [float(x) for x in np.asarray(twist_cov, float).reshape(36)]
+        m.twist.covariance = np.array(twist_cov, dtype=np.float64).reshape(36)
     return m
 
 
@@ -181,3 +181,28 @@ def motor_health_cdr(b: bytes) -> tuple[float, np.ndarray, np.ndarray, np.ndarra
     h = np.frombuffer(b, np.float64, 18, off)
     failed = np.frombuffer(b, np.uint8, 6, off + 144).astype(bool)
     return t, h[0:6], h[6:12], h[12:18], failed
+
+
+def motor_commands_cdr(b: bytes) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """safemav_interfaces/MotorCommands bytes → (stamp s, thrust_n (6,), reversed (6,) bool, failed (6,) bool)."""
+    t, off = _cdr_header(b)
+    off = _cdr_align(off, 8)
+    thrust = np.frombuffer(b, np.float64, 6, off)
+    flags = np.frombuffer(b, np.uint8, 12, off + 48).astype(bool)
+    return t, thrust, flags[:6], flags[6:]
+
+
+def solver_stats_cdr(b: bytes) -> tuple[float, float, bool, bool, int, int, int]:
+    """safemav_interfaces/SolverStats bytes → (stamp s, solve_time_ms, fallback, deadline_missed,
+    iterations, deadline_misses, fallbacks)."""
+    t, off = _cdr_header(b)
+    off = _cdr_align(off, 4)
+    off += 4 + struct.unpack_from("<I", b, off)[0]          # solver
+    off = _cdr_align(off, 8)
+    solve_ms, _deadline_ms, iterations = struct.unpack_from("<2dI", b, off)
+    off += 20
+    off += 4 + struct.unpack_from("<I", b, off)[0]          # status
+    fallback, missed = b[off] != 0, b[off + 1] != 0
+    off = _cdr_align(off + 2, 8)
+    _tick, misses, fallbacks = struct.unpack_from("<3Q", b, off)
+    return t, solve_ms, fallback, missed, iterations, misses, fallbacks

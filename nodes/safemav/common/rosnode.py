@@ -188,7 +188,7 @@ class SafemavNode(Node):
             raise
 
     def now_s(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+        return now_ns(self.get_clock()) * 1e-9
 
     # local topics of a composed process (safemav.common.localbus): same API, no DDS hop in-process
     def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
@@ -254,6 +254,12 @@ def _defaults_or_none(cls) -> dict:
 
 
 EXECUTORS = ("events", "single")
+
+
+def now_ns(clock) -> int:
+    """``clock.now().nanoseconds`` without the Time object (0.6 against 3.6 µs here; the recorder asks
+    per message, the controllers per sample: issue 18)."""
+    return clock.handle.get_now().nanoseconds
 
 
 def make_executor(kind: str = "events", context=None):

@@ -22,7 +22,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from safemav.common import params as P
 from safemav.common.localbus import LocalSubscription
-from safemav.common.rosnode import ERROR, OK, WARN, SafemavNode, run_node
+from safemav.common.rosnode import ERROR, OK, WARN, SafemavNode, now_ns, run_node
 
 from . import schema as S
 from .bag import BagWriter, WriterConfig
@@ -168,7 +168,7 @@ class RecorderNode(SafemavNode):
         def write(data: bytes, topic: str):
             pub_ns = (stamp(data) if stamped else None) or None
             # before the first /clock a sim-time node reads 0: use the stamp then
-            log_ns = clock.now().nanoseconds or pub_ns or 0
+            log_ns = now_ns(clock) or pub_ns or 0
             bag.write(topic, data, log_ns, pub_ns, steady())
             # take what else is queued on this subscription now: one executor round trip per
             # burst instead of per message (the executor's per-message overhead dominates)
@@ -181,7 +181,7 @@ class RecorderNode(SafemavNode):
                             break
                         data = got[0]
                         pub_ns = (stamp(data) if stamped else None) or None
-                        bag.write(topic, data, clock.now().nanoseconds or pub_ns or 0, pub_ns, steady())
+                        bag.write(topic, data, now_ns(clock) or pub_ns or 0, pub_ns, steady())
 
         self.subs[topic] = self.create_serialized_subscription(cls, topic, on_message, qos)
         if isinstance(self.subs[topic], LocalSubscription):   # in-process (composed): nothing queued, no burst
@@ -200,7 +200,7 @@ class RecorderNode(SafemavNode):
                         return n
                     data = got[0]
                     pub_ns = (stamp(data) if stamped else None) or None
-                    bag.write(topic, data, clock.now().nanoseconds or pub_ns or 0, pub_ns, steady())
+                    bag.write(topic, data, now_ns(clock) or pub_ns or 0, pub_ns, steady())
                     n += 1
         self._drains[topic] = drain
         self.get_logger().info(f"recording {topic} [{type_name}]")
