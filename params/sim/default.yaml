@@ -10,15 +10,8 @@ sim:
     # that real time could not match: detection 0.085 against 0.118 s, altitude loss 0.074 against 0.167 m)
     lockstep_link_delay_s: 0.004
     emulator:
-      # PX4's onboard-link streams the MAVLink node does not use (the emulator's defaults, for MAVSDK and
-      # QGroundControl) cost the real-time graph its margin: with them realtime_square --realtime flew
-      # 0.8-2.0 m RMSE here (the estimator starved, a false motor declaration), without them 0.08 m. A
-      # companion computer switches them off (SET_MESSAGE_INTERVAL -1, as MAVROS does); until the MAVLink
-      # node does that itself, the simulated vehicle's link does not send them.
-      odometry_rate_hz: 0.0
-      global_position_rate_hz: 0.0
-      altitude_rate_hz: 0.0
-      home_rate_hz: 0.0
+      # the emulator sends PX4's onboard-link streams at PX4's rates; the MAVLink node switches off the
+      # ones it does not read (mavlink.stream_requests, SET_MESSAGE_INTERVAL -1) when it connects
       # wall time the emulator waits for this tick's commands before it goes on with the old ones
       # (counted as lockstep_timeouts): generous, so a loaded machine slows the run down instead of
       # changing its outcome

@@ -34,6 +34,8 @@ ONLINE = {
     # the allocation's pattern QPs (its constructor solves them once): a stall in the first wrench
     # callback would lose a real-time flight
     "allocation": ["safemav.allocation.qp.solve_patterns", "safemav.allocation.qp.select_pattern"],
+    # the offset-free reference (the thrust vector tilted against the disturbance force), every tick
+    "nmpc": ["safemav.nmpc.core._tilt_rows"],
 }
 
 

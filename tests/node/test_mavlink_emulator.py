@@ -278,3 +278,29 @@ def test_lockstep_each_fresh_setpoint_advances_exactly_one_tick(emu_rig, ros):
         ros.spin_for(0.06)                          # no extra tick without a new setpoint
         assert rig.ticks == n0 + k
     assert rig.emu.t == pytest.approx(t0 + 10 * rig.emu.p.tick_s, abs=1e-9)
+
+
+def test_node_switches_off_the_streams_it_does_not_read_and_reports_refusals(emu_rig, ros):
+    """On connection the node asks PX4 (here the emulator) for its ``stream_requests`` one after the
+    other: the unread onboard streams go off, the IMU stream stays at its rate, and a stream the
+    autopilot does not know is reported as refused, not retried for ever."""
+    rig = emu_rig(EmulatorParams(), {"stream_requests": "ODOMETRY:off GLOBAL_POSITION_INT:off "
+                                                        "ATTITUDE:default VFR_HUD:off ALTITUDE:off"})
+    assert rig.emu._rates["odom"] > 0 and rig.emu._rates["gpos"] > 0 and rig.emu._rates["alt"] > 0
+    assert ros.spin_until(lambda: rig.node.streams.next() is None, 15), rig.node.streams.summary
+    assert rig.node.streams.results == {"ODOMETRY": "ACCEPTED", "GLOBAL_POSITION_INT": "ACCEPTED",
+                                        "ATTITUDE": "ACCEPTED", "VFR_HUD": "UNSUPPORTED", "ALTITUDE": "ACCEPTED"}
+    assert rig.emu._rates["odom"] == 0 and rig.emu._rates["gpos"] == 0 and rig.emu._rates["alt"] == 0
+    assert rig.emu._rates["att"] == EmulatorParams().attitude_rate_hz
+    assert rig.emu._rates["imu"] == EmulatorParams().imu_rate_hz
+    n = len(rig.imu)
+    assert ros.spin_until(lambda: len(rig.imu) > n + 50, 5)         # the IMU stream goes on
+
+
+def test_default_stream_requests_leave_only_what_the_node_reads(emu_rig, ros):
+    rig = emu_rig(EmulatorParams())
+    assert ros.spin_until(lambda: rig.node.streams.next() is None, 15), rig.node.streams.summary
+    assert set(rig.node.streams.results.values()) == {"ACCEPTED"}
+    on = {k for k, v in rig.emu._rates.items() if v > 0}
+    # HIGHRES_IMU, ATTITUDE_QUATERNION, SYS_STATUS, BATTERY_STATUS, EXTENDED_SYS_STATE, HEARTBEAT
+    assert on == {"imu", "attq", "sys", "bat", "ext", "hb"}, on

@@ -259,3 +259,34 @@ def test_px4_hexa_x_order_matches_geometry_and_spin():
         assert (a + px4_angle_cw[n]) % 360 == pytest.approx(0.0)      # CCW a == CW -a: same place
         # +Mz (reaction torque CCW seen from above) comes from a propeller spinning CW
         assert px4_cw[n] == (s > 0)
+
+
+def test_stream_ids_are_pymavlinks():
+    import os
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+    for name, msg_id in C.STREAM_IDS.items():
+        assert getattr(mavutil.mavlink, f"MAVLINK_MSG_ID_{name}") == msg_id, name
+
+
+def test_stream_requests_parse_and_go_one_after_the_other():
+    reqs = C.parse_stream_requests("odometry:off, HIGHRES_IMU:400 SYS_STATUS:default ALTITUDE")
+    assert reqs == [("ODOMETRY", 331, -1.0), ("HIGHRES_IMU", 105, 2500.0), ("SYS_STATUS", 1, 0.0),
+                    ("ALTITUDE", 141, -1.0)]
+    for bad in ("NOPE:off", "HIGHRES_IMU:fast", "HIGHRES_IMU:0", "HIGHRES_IMU:5000"):
+        with pytest.raises(ValueError, match=bad.split(":")[0].upper() if bad.startswith("NOPE") else "rate"):
+            C.parse_stream_requests(bad)
+    s = C.StreamRequests(reqs)
+    assert s.next()[0] == "ODOMETRY"
+    assert s.done(True, "ACCEPTED") == ("ODOMETRY", True, "ACCEPTED")
+    assert s.done(False, "DENIED") == ("HIGHRES_IMU", False, "DENIED")
+    assert s.summary == "1/4 accepted, 2 to ask"
+    s.done(True, ""), s.done(True, "")
+    assert s.next() is None and s.done(True, "") is None and s.summary == "3/4 accepted"
+    s.reset()
+    assert s.next()[0] == "ODOMETRY" and s.summary == "0/4 accepted, 4 to ask"
+
+
+def test_bad_stream_requests_are_a_parameter_error():
+    with pytest.raises(ValueError, match="stream_requests"):
+        C.MavlinkParams(stream_requests="ODOMETRY:often").validate()

@@ -145,6 +145,57 @@ def test_reference_from_samples_of_a_constant_equals_hover(params):
     assert ref.check(params.horizon_steps) is None
 
 
+def _from_samples_per_column(t0, times, r, params, q=None, v=None, w=None, u_ff=None):
+    """The reference interpolation written the plain way (np.interp per column, a loop for the
+    quaternion signs): what NmpcReference.from_samples must equal."""
+    tg = t0 + np.concatenate([[0.0], np.cumsum(params.time_steps())])
+
+    def lin(a):
+        a = np.asarray(a, dtype=float)
+        return np.stack([np.interp(tg, times, a[:, j]) for j in range(a.shape[1])], axis=1)
+    R = lin(r)
+    V = lin(np.gradient(np.asarray(r, float), times, axis=0)) if v is None else lin(v)
+    if q is None:
+        Q = np.tile([0.0, 0.0, 0.0, 1.0], (len(tg), 1))
+    else:
+        qa = np.array(q, dtype=float)
+        for i in range(1, len(qa)):
+            if np.dot(qa[i], qa[i - 1]) < 0:
+                qa[i] = -qa[i]
+        Q = lin(qa)
+        Q /= np.linalg.norm(Q, axis=1, keepdims=True)
+    W = np.zeros_like(R) if w is None else lin(w)
+    UF = (np.tile([0.0, 0.0, 0.0, params.vehicle.hover_thrust_n], (len(tg) - 1, 1)) if u_ff is None
+          else lin(u_ff)[:-1])
+    return R, Q, V, W, UF
+
+
+@pytest.mark.parametrize("given", ["r", "rq", "rqvwu", "rvu"])
+@pytest.mark.parametrize("t0", [-1.0, 0.37, 4.2, 20.0])      # before, inside, near the end, beyond the samples
+def test_reference_from_samples_equals_per_column_interpolation(params, given, t0):
+    rng = np.random.default_rng(len(given) * 13 + int(t0 * 10))
+    K = 60
+    ts = np.cumsum(rng.uniform(0.02, 0.2, K))
+    r = rng.normal(size=(K, 3))
+    q = rng.normal(size=(K, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[rng.random(K) > 0.5] *= -1.0                         # sign flips the interpolation must undo
+    kw = {"q": q if "q" in given else None, "v": rng.normal(size=(K, 3)) if "v" in given else None,
+          "w": rng.normal(size=(K, 3)) if "w" in given else None,
+          "u_ff": rng.normal(size=(K, 4)) if "u" in given else None}
+    ref = NmpcReference.from_samples(t0, ts, r, params, **kw)
+    want = _from_samples_per_column(t0, ts, r, params, **kw)
+    for got, exp in zip((ref.r, ref.q, ref.v, ref.w, ref.u_ff), want):
+        np.testing.assert_allclose(got, exp, rtol=0, atol=1e-12)
+    assert ref.check(params.horizon_steps) is None
+
+
+def test_reference_from_one_sample_holds_it(params):
+    ref = NmpcReference.from_samples(3.0, [1.0], [[1.0, 2.0, 3.0]], params, q=[[0.0, 0.0, 1.0, 0.0]])
+    assert np.allclose(ref.r, [1.0, 2.0, 3.0]) and np.allclose(ref.q, [0.0, 0.0, 1.0, 0.0])
+    assert np.allclose(ref.v, 0.0) and ref.check(params.horizon_steps) is None
+
+
 # ------------------------------------------------------------------ closed loop (thesis 4.8.1)
 
 def test_step_2m_180deg_settles_within_2p5s_without_bound_violation(nmpc):

@@ -42,6 +42,7 @@ MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
 ARM_FORCE_MAGIC = 21196.0
 
 MAV_RESULT = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
@@ -117,6 +118,13 @@ class MavlinkParams:
                                      doc="older voltage readings fall back to nominal_voltage_v")
     attitude_timeout_s: float = param(0.2, gt=0, hi=5, unit="s",
                                       doc="FCU attitude older than this is not put into /imu")
+    stream_requests: str = param("ATTITUDE:off LOCAL_POSITION_NED:off GLOBAL_POSITION_INT:off ODOMETRY:off "
+                                 "ALTITUDE:off HOME_POSITION:off",
+                                 doc="message intervals asked of PX4 on every connection (MAV_CMD_SET_MESSAGE_"
+                                     "INTERVAL), NAME:Hz, NAME:off or NAME:default, space separated. Default: "
+                                     "off the streams of PX4's onboard set this node does not read (at 30-50 Hz "
+                                     "each they cost the receive thread a wake-up per message: issue 18); e.g. "
+                                     "add HIGHRES_IMU:400 where PX4 is not configured for it")
     command_timeout_s: float = param(0.5, gt=0, hi=10, unit="s", doc="wait for COMMAND_ACK per attempt")
     command_retries: int = param(3, lo=0, hi=20, doc="re-sends of a COMMAND_LONG without ACK")
     offboard_on_arm: bool = param(True, doc="an arm request first switches PX4 to OFFBOARD")
@@ -147,6 +155,10 @@ class MavlinkParams:
             raise ValueError("voltage_min_v must be < voltage_max_v")
         if not self.voltage_min_v <= self.nominal_voltage_v <= self.voltage_max_v:
             raise ValueError("nominal_voltage_v must lie within [voltage_min_v, voltage_max_v]")
+        try:
+            parse_stream_requests(self.stream_requests)
+        except ValueError as e:
+            raise ValueError(f"stream_requests: {e}") from None
 
 
 def parse_url(url: str) -> tuple[str, str, int | None]:
@@ -486,3 +498,72 @@ class RateEstimator:
     @property
     def rate_hz(self) -> float:
         return 0.0 if not self.dt else 1.0 / self.dt
+
+
+# --------------------------------------------------------------------------------- stream intervals
+
+# MAVLink message ids of the streams a PX4 onboard link may carry (common.xml; a test checks them against
+# pymavlink's), for MAV_CMD_SET_MESSAGE_INTERVAL requests by name
+STREAM_IDS = {"SYS_STATUS": 1, "SYSTEM_TIME": 2, "GPS_RAW_INT": 24, "SCALED_IMU": 26, "RAW_IMU": 27,
+              "SCALED_PRESSURE": 29, "ATTITUDE": 30, "ATTITUDE_QUATERNION": 31, "LOCAL_POSITION_NED": 32,
+              "GLOBAL_POSITION_INT": 33, "SERVO_OUTPUT_RAW": 36, "RC_CHANNELS": 65, "VFR_HUD": 74,
+              "ATTITUDE_TARGET": 83, "POSITION_TARGET_LOCAL_NED": 85, "HIGHRES_IMU": 105, "TIMESYNC": 111,
+              "ALTITUDE": 141, "BATTERY_STATUS": 147, "ESTIMATOR_STATUS": 230, "VIBRATION": 241,
+              "HOME_POSITION": 242, "EXTENDED_SYS_STATE": 245, "ODOMETRY": 331}
+
+
+def parse_stream_requests(spec: str) -> list[tuple[str, int, float]]:
+    """``"ODOMETRY:off HIGHRES_IMU:400 SYS_STATUS:default"`` → [(name, message id, interval µs)] for
+    MAV_CMD_SET_MESSAGE_INTERVAL (param 2: -1 = off, 0 = the autopilot's default rate, else the
+    interval). Raises ValueError naming the bad entry."""
+    out = []
+    for item in spec.replace(",", " ").split():
+        name, sep, rate = item.partition(":")
+        name = name.strip().upper()
+        if name not in STREAM_IDS:
+            raise ValueError(f"{item!r}: unknown stream {name!r} (known: {', '.join(sorted(STREAM_IDS))})")
+        if not sep or rate == "off":
+            interval = -1.0
+        elif rate == "default":
+            interval = 0.0
+        else:
+            try:
+                hz = float(rate)
+            except ValueError:
+                raise ValueError(f"{item!r}: the rate must be a number of Hz, 'off' or 'default'") from None
+            if not (0.0 < hz <= 1000.0):
+                raise ValueError(f"{item!r}: the rate must be in (0, 1000] Hz")
+            interval = 1e6 / hz
+        out.append((name, STREAM_IDS[name], interval))
+    return out
+
+
+class StreamRequests:
+    """The message intervals asked of the autopilot once per connection, one after the other (the
+    command tracker holds one pending command per id, and every request is the same command).
+    PX4 forgets them when it reboots: :meth:`reset` on every (re)connection."""
+
+    def __init__(self, requests: list[tuple[str, int, float]]):
+        self.requests = list(requests)
+        self.reset()
+
+    def reset(self) -> None:
+        self.i = 0
+        self.results: dict[str, str] = {}
+
+    def next(self) -> tuple[str, int, float] | None:
+        return self.requests[self.i] if self.i < len(self.requests) else None
+
+    def done(self, ok: bool, text: str) -> tuple[str, bool, str] | None:
+        """The answer to the request :meth:`next` gave; returns (stream, ok, text)."""
+        req = self.next()
+        if req is None:
+            return None
+        self.results[req[0]] = "ACCEPTED" if ok else text
+        self.i += 1
+        return req[0], ok, text
+
+    @property
+    def summary(self) -> str:
+        acc = sum(1 for v in self.results.values() if v == "ACCEPTED")
+        return f"{acc}/{len(self.requests)} accepted" + ("" if self.next() is None else f", {len(self.requests) - self.i} to ask")

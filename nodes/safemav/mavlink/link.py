@@ -55,6 +55,30 @@ class _Udp(mavutil.mavudp):
             self.last_address = addr
         return data
 
+    def recv_next(self, timeout: float):
+        """The next message: one still in the last datagram, else the first of the next one (waits up
+        to ``timeout`` s; None when nothing came). pymavlink's ``recv_match`` polls: select(), then a
+        non-blocking read that raises EAGAIN once per message, in Python; this blocks in the socket's
+        own wait, about a sixth less CPU per message here (issue 18: the receive thread wakes ~500
+        times a second)."""
+        mav = self.mav
+        m = mav.parse_char(b"")
+        if m is None:
+            if self.port.gettimeout() != timeout:
+                self.port.settimeout(timeout)
+            try:
+                data = self.recv()
+            except TimeoutError:
+                return None
+            if not data:
+                return None
+            if self.first_byte:
+                self.auto_mavlink_version(data)
+            m = mav.parse_char(data)
+        if m is not None:
+            self.post_message(m)
+        return m
+
     def write(self, buf):
         if not self.udp_server:
             return super().write(buf)
@@ -191,7 +215,8 @@ class MavLink:
                 self.stop_event.wait(0.05)
                 continue
             try:
-                msg = conn.recv_match(blocking=True, timeout=0.02)
+                msg = (conn.recv_next(0.02) if isinstance(conn, _Udp)
+                       else conn.recv_match(blocking=True, timeout=0.02))
             except Exception as e:   # I/O error (serial unplugged, socket closed): reopen later
                 self.rx_errors += 1
                 self.on_error("io", f"{type(e).__name__}: {e}")

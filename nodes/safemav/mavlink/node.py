@@ -100,6 +100,7 @@ class MavlinkNode(SafemavNode):
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self.monitor = C.LinkMonitor(p.heartbeat_timeout_s)
         self.tracker = C.CommandTracker(p.command_timeout_s, p.command_retries)
+        self.streams = C.StreamRequests(C.parse_stream_requests(p.stream_requests))
         self.gate = C.SetpointGate(p.max_command_age_s, p.max_future_stamp_s)
         self.voltage = C.VoltageFilter(p.voltage_filter_tau_s, p.voltage_min_v, p.voltage_max_v,
                                        p.battery_timeout_s, p.nominal_voltage_v)
@@ -294,6 +295,8 @@ class MavlinkNode(SafemavNode):
             self._mode_waiters = keep
         if tr is not None:
             self._event(OK, f"FCU link {tr} (mode {mode}, {'armed' if armed else 'disarmed'})")
+            with self._cmd_lock:
+                self.streams.reset()            # a (re)connected PX4 may have rebooted: ask again
         if tr is not None or changed:
             self._update_status()
             self._publish_state()
@@ -631,6 +634,7 @@ class MavlinkNode(SafemavNode):
                 if action == "resend":
                     self.diag.count("command_retries")
                     self._send_command(pc)
+            self._request_streams()
             tr = self.monitor.poll(time.monotonic())
             if tr is not None:
                 self._event(ERROR, f"FCU link lost: no heartbeat for {self.p.heartbeat_timeout_s} s; "
@@ -645,6 +649,24 @@ class MavlinkNode(SafemavNode):
         except Exception as e:
             self.diag.count("handler_errors")
             self._throttled_event(WARN, f"poll: {type(e).__name__}: {e}", log_only=True)
+
+    def _request_streams(self) -> None:
+        """The next message interval of ``stream_requests``, once the previous one is answered."""
+        with self._cmd_lock:
+            req = self.streams.next()
+            if req is None or not self.monitor.connected or C.MAV_CMD_SET_MESSAGE_INTERVAL in self.tracker.pending:
+                return
+            name, msg_id, interval_us = req
+
+            def answered(fut, name=name):
+                ok, text = fut.result()
+                with self._cmd_lock:
+                    if self.streams.next() is not None and self.streams.next()[0] == name:
+                        self.streams.done(ok, text)
+                    self.diag.set("stream_requests", self.streams.summary)
+                if not ok:
+                    self._event(WARN, f"PX4 refused the message interval of {name}: {text}")
+        self._command(C.MAV_CMD_SET_MESSAGE_INTERVAL, [float(msg_id), interval_us]).add_done_callback(answered)
 
     def _output_state(self, now: float) -> str:
         return self.p.output_mode if self.gate.fresh(now) else "none"

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
+from numba import njit
 
 from safemav.common import quat
 from safemav.common.vehicle import G
@@ -73,18 +74,43 @@ def _qmul_rows(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 def tilt_for_force(q: np.ndarray, T: np.ndarray, f_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Orientations (K, 4) and thrusts (K,) that produce T z_B(q) - f_W: the thrust vector that balances
     an external force f_W (N, world) too. Each q is turned by the smallest rotation (about z_B x n) that
-    takes its z_B onto the new thrust direction n, so the yaw reference is kept."""
-    qx, qy, qz, qw = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    z = np.stack([2 * (qx * qz + qy * qw), 2 * (qy * qz - qx * qw), 1 - 2 * (qx * qx + qy * qy)], axis=1)
-    t = T[:, None] * z - f_W[None, :]
-    Tn = np.linalg.norm(t, axis=1)
-    n = t / np.maximum(Tn, 1e-9)[:, None]
-    a = np.cross(z, n)
-    s = np.linalg.norm(a, axis=1)
-    half = 0.5 * np.arctan2(s, np.sum(z * n, axis=1))
-    k = np.where(s > 1e-12, np.sin(half) / np.maximum(s, 1e-12), 0.5)
-    dq = np.concatenate([a * k[:, None], np.cos(half)[:, None]], axis=1)
-    return _qmul_rows(dq, q), Tn
+    takes its z_B onto the new thrust direction n, so the yaw reference is kept.
+
+    A numba kernel (row by row): in numpy, on the horizon's 21-51 rows, it took 100 µs of every 100 Hz
+    tick (issue 18); ``tests/unit/test_nmpc_disturbance.py`` keeps it equal to the array form."""
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    T = np.ascontiguousarray(T, dtype=np.float64)
+    f = np.ascontiguousarray(f_W, dtype=np.float64).reshape(3)
+    q_out = np.empty_like(q)
+    T_out = np.empty_like(T)
+    _tilt_rows(q, T, f, q_out, T_out)
+    return q_out, T_out
+
+
+@njit(cache=True)
+def _tilt_rows(q, T, f, q_out, T_out):
+    for i in range(q.shape[0]):
+        qx, qy, qz, qw = q[i, 0], q[i, 1], q[i, 2], q[i, 3]
+        zx, zy, zz = 2.0 * (qx * qz + qy * qw), 2.0 * (qy * qz - qx * qw), 1.0 - 2.0 * (qx * qx + qy * qy)
+        tx, ty, tz = T[i] * zx - f[0], T[i] * zy - f[1], T[i] * zz - f[2]
+        tn = math.sqrt(tx * tx + ty * ty + tz * tz)
+        inv = 1.0 / max(tn, 1e-9)
+        nx, ny, nz = tx * inv, ty * inv, tz * inv
+        ax, ay, az = zy * nz - zz * ny, zz * nx - zx * nz, zx * ny - zy * nx     # z x n
+        sn = math.sqrt(ax * ax + ay * ay + az * az)
+        half = 0.5 * math.atan2(sn, zx * nx + zy * ny + zz * nz)
+        k = math.sin(half) / max(sn, 1e-12) if sn > 1e-12 else 0.5
+        px, py, pz, pw = ax * k, ay * k, az * k, math.cos(half)                   # dq, then dq * q
+        q_out[i, 0] = pw * qx + px * qw + py * qz - pz * qy
+        q_out[i, 1] = pw * qy - px * qz + py * qw + pz * qx
+        q_out[i, 2] = pw * qz + px * qy - py * qx + pz * qw
+        q_out[i, 3] = pw * qw - px * qx - py * qy - pz * qz
+        T_out[i] = tn
+
+
+def warmup() -> None:
+    """Compile (or load from numba's cache) the kernels of the on-line path now, not in a tick."""
+    tilt_for_force(np.array([[0.0, 0.0, 0.0, 1.0]]), np.array([1.0]), np.zeros(3))
 
 
 def limit_lead(q0: np.ndarray, q_ref: np.ndarray, max_lead_rad: float) -> np.ndarray:
@@ -135,35 +161,54 @@ class NmpcReference:
         """Interpolate a sampled trajectory (times (K,), r (K,3), optional q (K,4), v, w (K,3),
         u_ff (K,4)) at the prediction grid t0 + [0, h0, h0+h1, ...]; held beyond the last sample.
         Missing v is finite-differenced from r; missing q is level with zero yaw; missing w is 0;
-        missing u_ff is hover thrust tilted-free [0, 0, 0, m g]."""
+        missing u_ff is hover thrust tilted-free [0, 0, 0, m g].
+
+        Every given column is interpolated in one gather (np.interp per column, as before, cost more
+        than the QP in the 100 Hz tick: issue 18); the results are np.interp's."""
         times = np.asarray(times, dtype=float)
-        tg = t0 + np.concatenate([[0.0], np.cumsum(params.time_steps())])
+        tg = t0 + _grid_offsets(params)
         r = np.asarray(r, dtype=float)
-
-        def lin(a):
-            a = np.asarray(a, dtype=float)
-            return np.stack([np.interp(tg, times, a[:, j]) for j in range(a.shape[1])], axis=1)
-
-        R = lin(r)
+        K = len(times)
+        cols = [r]
         if v is None:
-            V = lin(np.gradient(r, times, axis=0)) if len(times) > 1 else np.zeros_like(R)
+            cols.append(np.gradient(r, times, axis=0) if K > 1 else np.zeros_like(r))
         else:
-            V = lin(v)
+            cols.append(np.asarray(v, dtype=float))
+        if q is not None:
+            qa = np.asarray(q, dtype=float)
+            if K > 1:                            # make the samples sign-continuous (each as its predecessor)
+                d = np.einsum("ij,ij->i", qa[1:], qa[:-1])
+                s = np.concatenate([[1.0], np.cumprod(np.where(d < 0, -1.0, 1.0))])
+                qa = qa * s[:, None]
+            cols.append(qa)
+        if w is not None:
+            cols.append(np.asarray(w, dtype=float))
+        if u_ff is not None:
+            cols.append(np.asarray(u_ff, dtype=float))
+        A = np.concatenate(cols, axis=1)
+        if K > 1:
+            i0, i1, wt = _interp_plan(times, tg)
+            G = A[i0] + wt * (A[i1] - A[i0])
+        else:
+            G = np.repeat(A, len(tg), axis=0)
+        R, V = G[:, 0:3], G[:, 3:6]
+        j = 6
         if q is None:
             Q = np.tile(quat.IDENTITY, (len(tg), 1))
         else:
-            qa = np.asarray(q, dtype=float).copy()
-            for i in range(1, len(qa)):          # make the samples sign-continuous
-                if np.dot(qa[i], qa[i - 1]) < 0:
-                    qa[i] = -qa[i]
-            Q = lin(qa)
-            Q /= np.linalg.norm(Q, axis=1, keepdims=True)
-        W = np.zeros_like(R) if w is None else lin(w)
+            Q = G[:, j:j + 4]
+            Q = Q / np.linalg.norm(Q, axis=1, keepdims=True)
+            j += 4
+        if w is None:
+            W = np.zeros_like(R)
+        else:
+            W = G[:, j:j + 3].copy()
+            j += 3
         if u_ff is None:
             UF = np.tile([0.0, 0.0, 0.0, params.vehicle.hover_thrust_n], (len(tg) - 1, 1))
         else:
-            UF = lin(u_ff)[:-1]
-        return NmpcReference(R, Q, V, W, UF)
+            UF = G[:-1, j:j + 4].copy()
+        return NmpcReference(R.copy(), Q, V.copy(), W, UF)
 
     def check(self, N: int) -> str | None:
         """None if well-formed for horizon N, else a short reason."""
@@ -195,6 +240,20 @@ class NmpcSolution:
     times: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N+1,) grid times from now
 
 
+_GRID: dict = {}
+
+
+def _grid_offsets(params: NmpcParams) -> np.ndarray:
+    """[0, h0, h0+h1, ...] of the prediction grid, computed once per parameter set (the non-uniform
+    grid's bisection took 80 µs a tick)."""
+    key = (params.horizon_steps, params.dt_s, params.horizon_s, params.time_grid)
+    g = _GRID.get(key)
+    if g is None:
+        g = _GRID[key] = np.concatenate([[0.0], np.cumsum(params.time_steps())])
+        g.flags.writeable = False
+    return g
+
+
 def _interp_plan(t: np.ndarray, t_new: np.ndarray):
     """Indices/weights so that a[i0]*(1-w) + a[i1]*w linearly interpolates rows at t_new (held at ends)."""
     tn = np.clip(t_new, t[0], t[-1])
@@ -211,6 +270,7 @@ class Nmpc:
         if not isinstance(params, NmpcParams):
             raise TypeError("params must be an NmpcParams")
         params.validate()
+        warmup()
         self.p = params
         self.N = N = params.horizon_steps
         s = params.solver

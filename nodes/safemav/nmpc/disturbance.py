@@ -21,6 +21,7 @@ failure recovery runs: the recovery's own model replaces it).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,83 +52,99 @@ class DisturbanceParams:
 
 
 class DisturbanceObserver:
+    """Six two-state Kalman filters (per axis: the measured velocity or rate, and its disturbance).
+
+    Written in Python floats, not numpy: on arrays of six the per-call overhead of numpy was most of
+    the 66 µs an update took (about a fifth of the 100 Hz tick in the real-time graph, issue 18);
+    ``tests/unit/test_nmpc_disturbance.py`` keeps it equal to the same filter written with arrays."""
+
     def __init__(self, p: DisturbanceParams, mass_kg: float, inertia_kgm2):
         self.p = p
         self.m = float(mass_kg)
         J = np.asarray(inertia_kgm2, dtype=float)
         self.J = np.diag(J) if J.ndim == 1 else J
         self.J_diag = np.diag(self.J).copy()
+        self._J = [[float(v) for v in row] for row in self.J]
+        self._Jinv = [[float(v) for v in row] for row in np.linalg.inv(self.J)]
+        self._k = [self.m] * 3 + [float(v) for v in self.J_diag]
+        self._qd = [p.sigma_f_n ** 2] * 3 + [p.sigma_m_nm ** 2] * 3          # per second
+        self._r = [p.sigma_v_mps ** 2] * 3 + [p.sigma_w_radps ** 2] * 3
+        self._clip = [p.f_max_n] * 3 + [p.m_max_nm] * 3
         self.reset()
 
     def reset(self) -> None:
         """Forget everything: zero disturbance, large uncertainty."""
-        self.x = np.zeros((6, 2))                 # per axis [measured quantity, disturbance]: v_xyz, w_xyz
-        P0 = np.diag([1.0, 1.0])
-        self.P = np.tile(P0, (6, 1, 1))
-        self.P[:3, 1, 1] = (0.5 * self.p.f_max_n) ** 2
-        self.P[3:, 1, 1] = (0.5 * self.p.m_max_nm) ** 2
-        self.u_eff: np.ndarray | None = None
+        p = self.p
+        self._y = [0.0] * 6                       # per axis: v_xyz (m/s), w_xyz (rad/s)
+        self._d = [0.0] * 6                       # disturbance: f_W (N), m_B (N m)
+        self._P00 = [1.0] * 6
+        self._P01 = [0.0] * 6
+        self._P11 = [(0.5 * p.f_max_n) ** 2] * 3 + [(0.5 * p.m_max_nm) ** 2] * 3
+        self.u_eff: list | None = None
         self.t: float | None = None
         self.initialised = False
 
     @property
     def f_W(self) -> np.ndarray:
-        return self.x[:3, 1].copy()
+        return np.array(self._d[:3])
 
     @property
     def m_B(self) -> np.ndarray:
-        return self.x[3:, 1].copy()
+        return np.array(self._d[3:])
 
     def update(self, t_s: float, v_W, w_B, q_WB, u_cmd, airborne: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """One step at time t_s (s) with the measured v_W (m/s), w_B (rad/s), q_WB [x,y,z,w] and the
         command [M_B (N m), T (N)] in force since the last call. Returns (f_W N, m_B N m)."""
-        v = np.asarray(v_W, dtype=float)
-        w = np.asarray(w_B, dtype=float)
-        u = np.asarray(u_cmd, dtype=float)
-        if not (np.all(np.isfinite(v)) and np.all(np.isfinite(w)) and np.all(np.isfinite(u))
-                and np.all(np.isfinite(q_WB))):
+        meas = [float(c) for c in v_W] + [float(c) for c in w_B]
+        u = [float(c) for c in u_cmd]
+        qx, qy, qz, qw = (float(c) for c in q_WB)
+        if not all(math.isfinite(c) for c in meas + u + [qx, qy, qz, qw]):
             return self.f_W, self.m_B
         p = self.p
         if self.t is None or not airborne or t_s <= self.t or t_s - self.t > 0.5:
             # first sample, on the ground or after a gap: re-anchor the measured states, keep the
             # disturbances (held on the ground, as they were in the air)
             self.t = t_s
-            self.x[:3, 0], self.x[3:, 0] = v, w
-            self.u_eff = u.copy()
+            self._y = meas
+            self.u_eff = u
             return self.f_W, self.m_B
         dt = t_s - self.t
         self.t = t_s
         # the produced wrench lags the command (motors); the command held over dt
-        a_lag = 1.0 if p.tau_u_s <= 0 else 1.0 - np.exp(-dt / p.tau_u_s)
-        self.u_eff = self.u_eff + a_lag * (u - self.u_eff)
-        M, T = self.u_eff[0:3], self.u_eff[3]
-        qx, qy, qz, qw = (float(c) for c in q_WB)
-        z_B = np.array([2 * (qx * qz + qy * qw), 2 * (qy * qz - qx * qw), 1 - 2 * (qx * qx + qy * qy)])
-        a_known = z_B * (T / self.m) - np.array([0.0, 0.0, G])              # m/s^2, world
-        wp = self.x[3:, 0]
-        wdot_known = np.linalg.solve(self.J, M - np.cross(wp, self.J @ wp))  # rad/s^2, body
-        # predict: [y, d] -> [y + dt (known + d / k), d], k = m (force) or J_ii (moment)
-        k = np.concatenate([np.full(3, self.m), self.J_diag])
-        known = np.concatenate([a_known, wdot_known])
-        b = dt / k
-        self.x[:, 0] += dt * known + b * self.x[:, 1]
-        q_d = np.concatenate([np.full(3, p.sigma_f_n ** 2), np.full(3, p.sigma_m_nm ** 2)]) * dt
-        P = self.P
-        P00, P01, P11 = P[:, 0, 0], P[:, 0, 1], P[:, 1, 1]
-        n00 = P00 + 2 * b * P01 + b * b * P11
-        n01 = P01 + b * P11
-        n11 = P11 + q_d
-        # update with the measured velocity / rate
-        r = np.concatenate([np.full(3, p.sigma_v_mps ** 2), np.full(3, p.sigma_w_radps ** 2)])
-        S = n00 + r
-        K0, K1 = n00 / S, n01 / S
-        e = np.concatenate([v, w]) - self.x[:, 0]
-        self.x[:, 0] += K0 * e
-        self.x[:, 1] += K1 * e
-        P[:, 0, 0] = (1 - K0) * n00
-        P[:, 0, 1] = P[:, 1, 0] = (1 - K0) * n01
-        P[:, 1, 1] = n11 - K1 * n01
-        np.clip(self.x[:3, 1], -p.f_max_n, p.f_max_n, out=self.x[:3, 1])
-        np.clip(self.x[3:, 1], -p.m_max_nm, p.m_max_nm, out=self.x[3:, 1])
+        a_lag = 1.0 if p.tau_u_s <= 0 else 1.0 - math.exp(-dt / p.tau_u_s)
+        ue = self.u_eff = [a + a_lag * (b - a) for a, b in zip(self.u_eff, u)]
+        Mx, My, Mz, T = ue
+        # known accelerations: world force / m minus gravity, body J^-1 (M - w x J w)
+        zx, zy, zz = 2 * (qx * qz + qy * qw), 2 * (qy * qz - qx * qw), 1 - 2 * (qx * qx + qy * qy)
+        Tm = T / self.m
+        y = self._y
+        wx, wy, wz = y[3], y[4], y[5]
+        J, Ji = self._J, self._Jinv
+        hx = J[0][0] * wx + J[0][1] * wy + J[0][2] * wz
+        hy = J[1][0] * wx + J[1][1] * wy + J[1][2] * wz
+        hz = J[2][0] * wx + J[2][1] * wy + J[2][2] * wz
+        tx, ty, tz = Mx - (wy * hz - wz * hy), My - (wz * hx - wx * hz), Mz - (wx * hy - wy * hx)
+        known = (zx * Tm, zy * Tm, zz * Tm - G,
+                 Ji[0][0] * tx + Ji[0][1] * ty + Ji[0][2] * tz,
+                 Ji[1][0] * tx + Ji[1][1] * ty + Ji[1][2] * tz,
+                 Ji[2][0] * tx + Ji[2][1] * ty + Ji[2][2] * tz)
+        d, P00, P01, P11 = self._d, self._P00, self._P01, self._P11
+        for i in range(6):
+            # predict: [y, d] -> [y + dt (known + d / k), d], k = m (force) or J_ii (moment)
+            b = dt / self._k[i]
+            yi = y[i] + dt * known[i] + b * d[i]
+            n00 = P00[i] + 2 * b * P01[i] + b * b * P11[i]
+            n01 = P01[i] + b * P11[i]
+            n11 = P11[i] + self._qd[i] * dt
+            # update with the measured velocity / rate
+            S = n00 + self._r[i]
+            K0, K1 = n00 / S, n01 / S
+            e = meas[i] - yi
+            y[i] = yi + K0 * e
+            c = self._clip[i]
+            d[i] = min(c, max(-c, d[i] + K1 * e))
+            P00[i] = (1 - K0) * n00
+            P01[i] = (1 - K0) * n01
+            P11[i] = n11 - K1 * n01
         self.initialised = True
         return self.f_W, self.m_B
