@@ -18,6 +18,7 @@ NODES = {
     "tracker_node": "safemav.tracking.node:main",
     "camera_sim_node": "safemav.tracking.camsim:main",
     "writing_node": "safemav.arm.node:main",
+    "px4_dds_node": "safemav.px4_dds.node:main",
 }
 
 setup(

@@ -95,20 +95,39 @@ if ! stamp_ok patch "$h"; then
 fi
 
 # ---------------------------------------------------------------- 5. interfaces (colcon, rosidl)
+# Two interface packages: safemav_interfaces (interfaces/ itself) and px4_msgs (interfaces/px4_msgs/,
+# PX4's messages for the uXRCE-DDS link, nodes/safemav/px4_dds). colcon stops descending at
+# interfaces/package.xml, so px4_msgs has its own entry in ros_ws/src (a symlink like the others,
+# made here if a checkout lacks it) instead of moving safemav_interfaces down a level: the move would
+# change every path that names interfaces/ (this script, README, tests) for no gain, the link is one
+# entry, and a plain `colcon build` in ros_ws/ on a robot still finds both packages. Each package has
+# its own stamp (hash of its files): a new PX4 message set rebuilds px4_msgs only.
 step="colcon build of interfaces/ in ros_ws/"
 INSTALL="$ROOT/ros_ws/install"
-h=$(cd "$ROOT" && hash_of interfaces/package.xml interfaces/CMakeLists.txt interfaces/msg/* interfaces/srv/*; echo "$VENV")
-if ! stamp_ok interfaces "$h" || [ ! -d "$INSTALL/lib/python3.11/site-packages/safemav_interfaces" ]; then
-  say "building the interface package (colcon + rosidl, ~20 s)"
-  log="$LOGDIR/colcon.log"
+build_interfaces() {   # package name
+  log="$LOGDIR/colcon-$1.log"
   (
     cd "$ROOT/ros_ws"
     export AMENT_PREFIX_PATH="$VENV" CMAKE_PREFIX_PATH="$VENV" PATH="$VENV/bin:$PATH"
-    rm -rf build/safemav_interfaces
-    "$VENV/bin/colcon" --log-base log build --merge-install --packages-select safemav_interfaces \
+    rm -rf "build/$1"
+    "$VENV/bin/colcon" --log-base log build --merge-install --packages-select "$1" \
       --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF
-  ) >"$log" 2>&1 || fail "colcon could not build safemav_interfaces"
+  ) >"$log" 2>&1 || fail "colcon could not build $1"
+}
+h=$(cd "$ROOT" && hash_of interfaces/package.xml interfaces/CMakeLists.txt interfaces/msg/* interfaces/srv/*; echo "$VENV")
+if ! stamp_ok interfaces "$h" || [ ! -d "$INSTALL/lib/python3.11/site-packages/safemav_interfaces" ]; then
+  say "building the interface package safemav_interfaces (colcon + rosidl, ~20 s)"
+  build_interfaces safemav_interfaces
   stamp_set interfaces "$h"
+fi
+step="colcon build of interfaces/px4_msgs/ in ros_ws/"
+[ -e "$ROOT/ros_ws/src/px4_msgs" ] || ln -sfn ../../interfaces/px4_msgs "$ROOT/ros_ws/src/px4_msgs"
+h=$(cd "$ROOT" && { hash_of interfaces/px4_msgs/package.xml interfaces/px4_msgs/CMakeLists.txt interfaces/px4_msgs/msg/*;
+                    ls interfaces/px4_msgs/msg; echo "$VENV"; } | sha256sum | cut -c1-16)
+if ! stamp_ok px4_msgs "$h" || [ ! -d "$INSTALL/lib/python3.11/site-packages/px4_msgs" ]; then
+  say "building the interface package px4_msgs (colcon + rosidl, ~30 s)"
+  build_interfaces px4_msgs
+  stamp_set px4_msgs "$h"
 fi
 
 # Make the built interfaces importable from the venv: a .pth for Python, the shared libraries in the
@@ -160,6 +179,6 @@ fi
 # ---------------------------------------------------------------- 9. check
 step="import check"
 log="$LOGDIR/check.log"
-"$VENV/bin/python" -c "import rclpy, safemav, safemav_interfaces.msg, safemav_tools" >"$log" 2>&1 \
-  || fail "the environment does not import (rclpy, safemav, safemav_interfaces, safemav_tools)"
+"$VENV/bin/python" -c "import rclpy, safemav, safemav_interfaces.msg, px4_msgs.msg, safemav_tools" >"$log" 2>&1 \
+  || fail "the environment does not import (rclpy, safemav, safemav_interfaces, px4_msgs, safemav_tools)"
 say "ready ($VENV)"

@@ -25,7 +25,7 @@ def ros_ws_install(tmp_path_factory):
     env["PATH"] = f"{VENV / 'bin'}:{env['PATH']}"
     cmd = [str(VENV / "bin" / "colcon"), "--log-base", str(base / "log"), "build", "--symlink-install",
            "--build-base", str(base / "build"), "--install-base", str(base / "install"),
-           "--packages-skip", "safemav_interfaces"]
+           "--packages-skip", "safemav_interfaces", "px4_msgs"]
     r = subprocess.run(cmd, cwd=ROOT / "ros_ws", env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     return base / "install"

@@ -3,6 +3,7 @@
     safemav run                      the main job (the showcase mission in the simulator)
     safemav sim SCENARIO [...]       run a scenario, write OUT/metrics.json, plots, recording
     safemav fly [--mavlink URL]      the same graph against a real PixRacer (pre-flight checks)
+    safemav fly --link dds           ... over PX4's uXRCE-DDS link (graph real_dds, node px4_dds)
     safemav scenarios                list scenarios
     safemav bench NAME [--json]      benchmarks (print JSON)
     safemav test [pytest args]       the test suite
@@ -126,6 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_args(p)
     p = sub.add_parser("fly", help="fly the onboard graph against a real PixRacer")
     p.add_argument("scenario", nargs="?", default="showcase")
+    p.add_argument("--link", choices=("mavlink", "dds"), default="mavlink",
+                   help="mavlink (graph real, --mavlink URL) or dds (graph real_dds: PX4's uXRCE-DDS topics "
+                        "through the Micro XRCE-DDS Agent on this computer)")
     add_run_args(p)
     p = sub.add_parser("scenarios", help="list scenarios")
     p = sub.add_parser("bench", help="run a benchmark")
@@ -148,7 +152,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd in ("sim", "run"):
         return cmd_sim(args)
     if args.cmd == "fly":
-        if not args.mavlink:
+        if args.link == "dds":                 # graph real_dds (the px4_dds node), see scenario.run_scenario
+            if args.mavlink:
+                print("safemav fly: --mavlink URL is for --link mavlink", file=sys.stderr)
+                return 2
+        elif not args.mavlink:
             args.mavlink = "serial:/dev/ttyACM0:921600"
         return cmd_sim(args)
     if args.cmd == "scenarios":

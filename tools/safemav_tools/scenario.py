@@ -81,12 +81,13 @@ def run_scenario(args) -> int:
         print(f"safemav: known scenarios: {known}", file=sys.stderr)
         return 2
     name = sc["_name"]
-    real = args.mavlink is not None
+    link = getattr(args, "link", None)            # safemav fly --link mavlink|dds (None: a simulation)
+    real = args.mavlink is not None or link == "dds"
     # a real flight runs until the mission lands or the operator stops it (Ctrl-C), unless --duration
     duration = float(args.duration if args.duration is not None else (float("inf") if real else sc["duration_s"]))
     out = Path(args.out) if args.out else ROOT / "runs" / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
     sets = [x for x in sc.get("set", []) if not (real and x.startswith("sim."))] + list(args.sets)
-    graph_name = sc.get("real_graph", "real") if real else sc["graph"]
+    graph_name = ("real_dds" if link == "dds" else sc.get("real_graph", "real")) if real else sc["graph"]
     extra_files = list(sc.get("params", [])) + list(args.params)
     try:
         graph = load_graph(graph_name)
@@ -160,7 +161,8 @@ def run_scenario(args) -> int:
             recording = Path(str(rec.overrides.get("path", out / "flight.mcap")))
     sup = Supervisor(use_sim_time=not real, domain_id=int(env["ROS_DOMAIN_ID"]), recording=recording)
     if real:
-        print(f"safemav: flying {name} on the real vehicle via {args.mavlink} → {out} (Ctrl-C lands nothing: "
+        via = "PX4's uXRCE-DDS topics (/fmu/in, /fmu/out)" if link == "dds" else args.mavlink
+        print(f"safemav: flying {name} on the real vehicle via {via} → {out} (Ctrl-C lands nothing: "
               "use the ground station's land/abort; Ctrl-C stops the graph and PX4's failsafe takes over)")
     else:
         print(f"safemav: scenario {name} (seed {args.seed}, {duration:g} s simulated) → {out}")
