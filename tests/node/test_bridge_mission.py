@@ -188,7 +188,9 @@ def test_ground_commands_reach_the_real_mission_node_and_take_effect(ros, keys):
         assert ros.spin_until(at_ground(kg, "Land"), timeout=5)
         # the ground's decoded message is one the graph published, field for field (stamp included)
         g = next(m for m in ground_states[kg:] if m.state == "Land")
-        assert g in ros_states[k:]
+        # (the ground may hold a newer publication than this process's own subscriber has taken yet:
+        # under load it did, by half a second; wait for it here rather than race it)
+        assert ros.spin_until(lambda: g in ros_states[k:], timeout=5), (g, ros_states[k:])
         assert ros.spin_until(since(k, "Landed", "touchdown"), timeout=30), world.r
         assert ros.spin_until(lambda: world.arm_calls == [True, False] and not world.armed, timeout=5)
         assert world.r[2] == 0.0 and abs(world.r[0] - held[0, 0]) < 0.05   # landed below the held point
