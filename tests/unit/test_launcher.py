@@ -141,3 +141,30 @@ def test_a_reserved_domain_is_not_taken_by_another_process():
         holder.wait()
     assert reserve(77)
     release(77)
+
+
+def test_graph_processes_get_the_graph_priority_or_the_launcher_says_why(tmp_path, monkeypatch):
+    import os
+    import subprocess
+    from safemav_tools.launch import GRAPH_NICE, LaunchError, Launcher, graph_nice
+    assert graph_nice() == GRAPH_NICE or "SAFEMAV_NICE" in os.environ
+    monkeypatch.setenv("SAFEMAV_NICE", "-5")
+    assert graph_nice() == -5
+    monkeypatch.setenv("SAFEMAV_NICE", "fast")
+    with pytest.raises(LaunchError, match="SAFEMAV_NICE"):
+        graph_nice()
+    child = subprocess.Popen(["sleep", "30"])
+    try:
+        la = Launcher([], log_dir=tmp_path, nice=-3)
+        la._prioritise(child.pid)
+        if la.priority_problem is None:            # allowed here (root or CAP_SYS_NICE): applied
+            assert os.getpriority(os.PRIO_PROCESS, child.pid) == -3
+        else:                                      # not allowed: said so, left as it was
+            assert "CAP_SYS_NICE" in la.priority_problem
+            assert os.getpriority(os.PRIO_PROCESS, child.pid) == os.getpriority(os.PRIO_PROCESS, 0)
+        la2 = Launcher([], log_dir=tmp_path, nice=os.getpriority(os.PRIO_PROCESS, 0) + 1)   # lowering: always allowed
+        la2._prioritise(child.pid)
+        assert la2.priority_problem is None and os.getpriority(os.PRIO_PROCESS, child.pid) == la2.nice
+    finally:
+        child.kill()
+        child.wait()

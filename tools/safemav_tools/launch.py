@@ -173,17 +173,53 @@ def link_sets(links: dict, sets) -> list:
     return out
 
 
+# Scheduling priority (nice value) of the graph's processes. The onboard computer runs other work
+# beside the flight software (the mocap bridge, logging, a researcher's scripts); the flight graph must
+# not share the CPU with it as an equal, as PX4 and ROS 2's real-time guidance run their control loops
+# above the rest. Measured here (issue 18; hover --realtime beside one busy process at nice 19): at
+# nice 0 the onboard process took its DDS inputs (mocap, ground truth) up to 0.8 s late (p99 0.54 s),
+# hover RMSE 0.15 m and, in the short square, a false motor declaration and a crash; at -10, p99 12 ms
+# and 0.003 m, as on an idle machine. Raising the priority needs CAP_SYS_NICE (root, or
+# `setcap cap_sys_nice+ep` on the venv's python, or a limits.conf `nice` entry for the user); without
+# it the graph runs at the launcher's priority and the launcher says so. SAFEMAV_NICE overrides
+# (e.g. 0: no change).
+GRAPH_NICE = -10
+
+
+def graph_nice() -> int:
+    v = os.environ.get("SAFEMAV_NICE", "").strip()
+    try:
+        return int(v) if v else GRAPH_NICE
+    except ValueError:
+        raise LaunchError(f"SAFEMAV_NICE={v!r}: must be an integer nice value (-20..19)") from None
+
+
 class Launcher:
     """Starts process specs as children, watches them, stops them in order."""
 
-    def __init__(self, procs: list[ProcessSpec], env: dict | None = None, log_dir: Path | None = None):
+    def __init__(self, procs: list[ProcessSpec], env: dict | None = None, log_dir: Path | None = None,
+                 nice: int | None = None):
         self.procs = procs
+        self.nice = graph_nice() if nice is None else int(nice)
+        self.priority_problem: str | None = None     # why the processes could not get ``nice``
         self.env = dict(os.environ if env is None else env)
         self.children: list[tuple[ProcessSpec, subprocess.Popen]] = []
         self.log_dir = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="safemav-logs-"))
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self._tmp = tempfile.TemporaryDirectory(prefix="safemav-spec-")
         self._up: set[str] = set()
+
+    def _prioritise(self, pid: int) -> None:
+        """Give a just-started child the graph's nice value (before it starts its threads: they inherit it)."""
+        try:
+            if os.getpriority(os.PRIO_PROCESS, pid) != self.nice:
+                os.setpriority(os.PRIO_PROCESS, pid, self.nice)
+        except PermissionError:
+            if self.priority_problem is None:
+                self.priority_problem = (f"could not raise the graph's scheduling priority to nice {self.nice} "
+                                         "(needs CAP_SYS_NICE): a busy process beside it can starve it")
+        except ProcessLookupError:       # it died at once: the launcher's watch reports it
+            pass
 
     def start(self) -> None:
         for spec in self.procs:
@@ -195,6 +231,7 @@ class Launcher:
                                      start_new_session=True)
             log.close()
             self.children.append((spec, child))
+            self._prioritise(child.pid)
         # which processes belong to this run (a user, or a test, can check that none is left)
         (self.log_dir / "pids.json").write_text(json.dumps({s.name: c.pid for s, c in self.children}))
 

@@ -179,6 +179,8 @@ def run_scenario(args) -> int:
     failure = None
     try:
         launcher.start()
+        if launcher.priority_problem:
+            print(f"safemav: warning: {launcher.priority_problem}", file=sys.stderr)
         held = any(n.name == "sim" and n.overrides.get("hold_start") for p in procs for n in p.nodes)
         if held:
             failure = _start_when_up(launcher, sup, interrupted, args.quiet, float(sc.get("startup_limit_s", 300)))
@@ -241,6 +243,7 @@ def run_scenario(args) -> int:
         completed = False
     metrics["startup_s"] = t_wall0 - t_launch        # launch to the simulator's start (node construction)
     metrics["process_exit_codes"] = codes
+    metrics["graph_nice"] = None if launcher.priority_problem else launcher.nice   # None: not applied
     metrics["fcu_connected"] = any(row[1] for row in series.get("fcu", []))
     metrics["mission_last_state"] = sup.mission_state
     metrics["mission_last_reason"] = sup.mission_reason

@@ -237,11 +237,20 @@ class Supervisor:
                 if time.monotonic() > end:
                     return f"the simulator's {T.SRV_SIM_START} service did not appear within {timeout_s:.0f} s"
                 self.spin(0.05)
-            fut = cli.call_async(Trigger.Request())
-            while not fut.done():
+            # the request is asked again when no answer comes within a few seconds: a DDS service reply
+            # is lost when the server's reply writer has not yet discovered this client (slow discovery
+            # on a loaded machine: the simulator started, its answer never came, the run was aborted
+            # while the vehicle flew); starting is idempotent, a repeated call answers "already running"
+            while True:
+                fut = cli.call_async(Trigger.Request())
+                again = time.monotonic() + 3.0
+                while not fut.done() and time.monotonic() < min(again, end):
+                    self.spin(0.02)
+                if fut.done():
+                    break
                 if time.monotonic() > end:
                     return f"{T.SRV_SIM_START} did not answer within {timeout_s:.0f} s"
-                self.spin(0.02)
+                cli.remove_pending_request(fut)
             res = fut.result()
             return None if res is not None and res.success else f"{T.SRV_SIM_START} refused: {getattr(res, 'message', '')}"
         finally:
