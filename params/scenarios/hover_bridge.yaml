@@ -4,3 +4,4 @@ params: [missions/hover.yaml]
 duration_s: 16
 evaluate: hover
 evaluate_after_s: 6
+require: {hover_rmse_m: 0.05}      # as hover, with the bridge and a ground station's link-loss test

@@ -5,3 +5,4 @@ set: ["sim.mocap_dropout.at_s=10.0", "sim.mocap_dropout.duration_s=0.5"]
 duration_s: 16
 evaluate: hover
 evaluate_after_s: 8
+require: {hover_rmse_m: 0.10, position_max_err_m: 0.3}   # 0.5 s on the IMU alone: drift, no divergence

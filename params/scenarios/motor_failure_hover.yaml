@@ -6,3 +6,4 @@ fault: {motor: 1, at_s: 10.0}
 duration_s: 20
 evaluate: fault
 evaluate_after_s: 6
+require: {recovered: true, false_positives: 0, detection_delay_s: 0.17, altitude_loss_m: 0.3}   # thesis Fig 4.15: 0.16-0.18 s, 0.3-0.52 m (numbers to beat)

@@ -6,3 +6,4 @@ fault: {motor: 3, at_s: 12.0}
 duration_s: 34
 evaluate: fault
 evaluate_after_s: 6
+require: {recovered: true, false_positives: 0, detection_delay_s: 0.17, altitude_loss_m: 0.3}   # thesis Fig 4.18, as motor_failure_hover

@@ -5,3 +5,4 @@ duration_s: 45
 end_state: Landed
 evaluate: mission
 evaluate_after_s: 6
+require: {landed: true}

@@ -8,4 +8,4 @@ end_state: Landed
 end_hold_s: 1.0
 evaluate: showcase
 evaluate_after_s: 6
-require: {recovered: true, landed: true}
+require: {recovered: true, landed: true, false_positives: 0, detection_delay_s: 0.17, altitude_loss_m: 0.3, position_rmse_m: 0.1}   # thesis Fig 4.15-4.18 figures to beat; RMSE measured 0.054-0.066 m

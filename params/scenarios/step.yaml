@@ -8,3 +8,4 @@ evaluate: step
 step: {goal: [-1.0, 0.0, 1.0, 3.14159265]}
 # position and yaw with the NMPC's predicted trajectories around the jump (Fig 4.12-4.13)
 plots: [predictions]
+require: {settle_time_s: 2.5}      # thesis 4.8.1: settles (10 cm, 10 deg) in < 2.5 s

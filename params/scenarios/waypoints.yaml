@@ -4,3 +4,4 @@ params: [missions/square.yaml]
 duration_s: 30
 evaluate: mission
 evaluate_after_s: 6
+require: {position_rmse_m: 0.05}   # issue 19: square RMSE <= 5 cm against the mismatched plant (measured 0.020 m)

@@ -4,3 +4,4 @@ duration_s: 400                 # ends at Landed (E=mc^2 at 40 cm, 7.5 cm/s writ
 end_state: Landed
 end_hold_s: 1.0
 evaluate: writing
+require: {ee_max_abs_mm: [5.0, 5.0, 5.0]}   # per contact-frame axis; thesis +-10 mm (measured +-3.1 mm)

@@ -7,3 +7,4 @@ duration_s: 60
 end_state: Landed
 end_hold_s: 1.0
 evaluate: writing
+require: {ee_max_abs_mm: [5.0, 5.0, 5.0]}   # as writing

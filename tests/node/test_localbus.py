@@ -1,6 +1,7 @@
 """In-process delivery of a composed process's local topics (safemav.common.localbus) with real rclpy
 nodes: the message object reaches the subscribers of the process in the publisher's call, DDS carries
-it only for a subscriber elsewhere, other threads' publishes arrive on the executor thread in order,
+it only for a subscriber elsewhere, other threads' publishes run in their thread, in order, under the
+process's callback lock (or, mode "queue", arrive on the executor thread),
 /reference crosses as arrays, and one /clock subscription drives every composed node's clock."""
 import threading
 
@@ -44,7 +45,7 @@ class Sub(SafemavNode):
 
 @pytest.fixture
 def composed(ros):
-    bus = localbus.LocalBus([TOPIC, "/reference"])
+    bus = localbus.LocalBus([TOPIC, "/reference"], mode="inline")
     localbus.install(bus)
     try:
         pub = ros.add(Pub(context=ros.context))
@@ -76,9 +77,56 @@ def test_the_object_reaches_the_process_subscribers_in_the_call_and_dds_only_whe
     assert sub.got[-1] is m2
 
 
-def test_publishes_from_another_thread_arrive_on_the_executor_thread_in_order(ros, composed):
+def test_publishes_from_another_thread_run_there_in_order_never_beside_an_executor_callback(ros, composed):
+    """The MAVLink receive thread's case: its publishes are delivered in its own call, in order, and
+    under the process's callback lock, which the executor's callbacks of the composed nodes hold too:
+    a node's callbacks never overlap."""
     bus, pub, _, sub = composed
+    import time as _time
+    inside = {"timer": False, "overlaps": 0, "ticks": 0}
+
+    def slow_timer():                                   # an executor callback of a composed node
+        inside["timer"] = True
+        _time.sleep(0.002)
+        inside["timer"] = False
+        inside["ticks"] += 1
+    sub.create_timer(0.001, slow_timer)
+    orig = sub._on
+
+    def watched(m):
+        if inside["timer"]:
+            inside["overlaps"] += 1
+        orig(m)
+    bus._subs[TOPIC][-1].callback = watched
     n0 = len(sub.got)
+    done = threading.Event()
+
+    def burst():
+        for i in range(200):
+            m = Imu()
+            m.header.stamp = Time(sec=i)
+            pub.pub.publish(m)
+            _time.sleep(0.0005)
+        done.set()
+    th = threading.Thread(target=burst)
+    th.start()
+    assert ros.spin_until(done.is_set, 20)
+    th.join()
+    assert len(sub.got) == n0 + 200                     # delivered in the publisher's call
+    assert [m.header.stamp.sec for m in sub.got[n0:]] == list(range(200))
+    assert set(sub.threads[n0:]) == {th.ident}          # on the publishing thread
+    assert inside["ticks"] > 5 and inside["overlaps"] == 0
+
+
+def test_queue_mode_hands_other_threads_publishes_to_the_executor_thread(ros):
+    bus = localbus.LocalBus([TOPIC], mode="queue", drain_batch=2)
+    localbus.install(bus)
+    try:
+        pub = ros.add(Pub(context=ros.context))
+        sub = ros.add(Sub("qsub", context=ros.context))
+    finally:
+        localbus.install(None)
+    bus.attach(lambda: ros.executor.create_task(bus.drain))
 
     def burst():
         for i in range(50):
@@ -88,10 +136,14 @@ def test_publishes_from_another_thread_arrive_on_the_executor_thread_in_order(ro
     th = threading.Thread(target=burst)
     th.start()
     th.join()
-    assert len(sub.got) == n0                            # queued, not run on the publishing thread
-    assert ros.spin_until(lambda: len(sub.got) == n0 + 50, 10)
-    assert [m.header.stamp.sec for m in sub.got[n0:]] == list(range(50))
-    assert set(sub.threads[n0:]) == {threading.get_ident()}
+    assert len(sub.got) == 0                            # queued, not run on the publishing thread
+    bus.drain()
+    assert len(sub.got) == 2                            # a drain takes drain_batch, and queues the rest
+    assert ros.spin_until(lambda: len(sub.got) == 50, 10)
+    assert [m.header.stamp.sec for m in sub.got] == list(range(50))
+    assert set(sub.threads) == {threading.get_ident()}
+    with pytest.raises(ValueError, match="inline or queue"):
+        localbus.LocalBus([TOPIC], mode="threads")
 
 
 def test_reference_crosses_as_arrays_and_as_the_bytes_of_the_message(ros, composed):

@@ -1,6 +1,7 @@
 """The scenario evaluator: a run whose vehicle never left the ground is a failure with a reason, not a
-tracking error of hundreds of metres; tracking counts from the take-off."""
+tracking error of hundreds of metres; tracking counts from the take-off; a scenario's require: rules."""
 import numpy as np
+import pytest
 
 from safemav_tools import evaluate as E
 
@@ -33,3 +34,26 @@ def test_tracking_is_scored_from_the_take_off():
     m = E.evaluate("generic", _series(lambda t: np.where(t >= 5.0, 2.0, 0.1), t_takeoff=5.0), SC, wall_s=20.0)
     assert m["took_off"] is True and m["passed"] is True
     assert m["position_rmse_m"] < 0.05                  # the 300 m "reference" before the take-off is not in it
+
+
+def test_require_rules_bools_bounds_and_per_axis_lists():
+    from safemav_tools.evaluate import _passed
+    m = {"took_off": True, "recovered": True, "rmse": 0.04, "ee": [1.0, 4.9, 2.0]}
+    assert _passed("x", dict(m), {"require": {"recovered": True, "rmse": 0.05, "ee": [5, 5, 5]}})
+    for req in ({"recovered": False}, {"rmse": 0.03}, {"ee": [5, 4, 5]}, {"ee": [5, 5]}, {"missing_metric": 1.0}):
+        got = dict(m)
+        assert not _passed("x", got, {"require": req}), req
+        assert got["require_failed"] and list(req)[0] in got["require_failed"][0]
+    assert not _passed("x", {"took_off": False}, {"require": {}})
+    assert _passed("x", {"took_off": False}, {"require": {}, "flies": False})
+    with pytest.raises(ValueError, match="require.rmse"):
+        _passed("x", dict(m), {"require": {"rmse": "small"}})
+
+
+def test_every_scenario_says_what_passing_means():
+    import yaml
+    from safemav_tools import ROOT
+    files = sorted((ROOT / "params" / "scenarios").glob("*.yaml"))
+    assert len(files) > 10
+    missing = [f.name for f in files if not (yaml.safe_load(f.read_text()) or {}).get("require")]
+    assert missing == [], f"scenarios without require: {missing}"

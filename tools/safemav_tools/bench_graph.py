@@ -12,7 +12,8 @@ For each it reports CPU per process in cores (CPU-seconds per wall-second, sampl
 flight, after start-up; the simulator and the launcher separately from the onboard graph), the rate of
 every flight topic in the recording, the latency chain from the IMU sample (the emulator's send) to
 /imu, /odometry, /control/wrench, /motor_commands and the command back on the wire (medians, p99,
-max; ``SAFEMAV_TRACE_DIR`` traces, safemav.common.trace), NMPC deadline misses and fallbacks and
+max; ``SAFEMAV_TRACE_DIR`` traces, safemav.common.trace), the mocap pose's way from the simulator to
+the estimator (the onboard process's DDS input), NMPC deadline misses and fallbacks and
 estimator state changes; then the ratios baseline / realtime. Numbers, not verdicts: the targets are
 in the README.
 """
@@ -75,6 +76,16 @@ def chain_latency(trace_dir: str) -> dict:
     return out
 
 
+def pose_latency(trace_dir: str) -> dict:
+    """The simulator's mocap publish → the estimator's pose callback: the onboard process's DDS input
+    (a starved executor showed here first, issue 18)."""
+    from safemav.common import trace
+    tr = trace.load(trace_dir)
+    pub = {trace.quantize_us(k): v for k, v in tr.get("sim/mocap_published", {}).items()}
+    got = {trace.quantize_us(k): v for k, v in tr.get("estimation/pose_received", {}).items()}
+    return stats([(got[k] - pub[k]) * 1e-6 for k in got if k in pub])
+
+
 def run_variant(name: str, extra: list[str], duration: float, out: Path, seed: int) -> dict:
     trace_dir = out / "trace"
     trace_dir.mkdir(parents=True, exist_ok=True)
@@ -129,6 +140,7 @@ def run_variant(name: str, extra: list[str], duration: float, out: Path, seed: i
         res["completed"] = False
     res["topic_rates_hz"] = topic_rates(out / "run" / "flight.mcap")
     res["latency_from_imu_sample"] = chain_latency(str(trace_dir))
+    res["mocap_pose_latency"] = pose_latency(str(trace_dir))
     logs = out / "run" / "logs"
     changes = 0
     for f in logs.glob("*.log"):

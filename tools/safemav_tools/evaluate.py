@@ -482,17 +482,31 @@ def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
 
 
 def _passed(kind, m, sc) -> bool:
-    req = sc.get("require", {})
-    ok = m.get("took_off", True) or not sc.get("flies", True)
+    """A scenario's ``require:``: ``key: true|false`` (the metric equals it), ``key: number`` (the
+    metric is at most that), ``key: [a, b, ...]`` (a per-axis metric, each element at most its
+    bound); a metric the run did not produce fails. The failed rules are listed in
+    ``m["require_failed"]``."""
+    req = sc.get("require", {}) or {}
+    failed = []
+    if not (m.get("took_off", True) or not sc.get("flies", True)):
+        failed.append("took_off")
     for key, rule in req.items():
         v = m.get(key)
         if v is None:
-            ok = False
+            good = False
         elif isinstance(rule, bool):
-            ok &= bool(v) == rule
+            good = bool(v) == rule
         elif isinstance(rule, (int, float)):
-            ok &= float(v) <= float(rule)
-    return bool(ok)
+            good = v is not None and not isinstance(v, (list, tuple)) and float(v) <= float(rule)
+        elif isinstance(rule, (list, tuple)):
+            vv = list(v) if isinstance(v, (list, tuple, np.ndarray)) else [v]
+            good = len(vv) == len(rule) and all(float(a) <= float(b) for a, b in zip(vv, rule))
+        else:
+            raise ValueError(f"require.{key}: {rule!r} is not a bool, a number or a list of numbers")
+        if not good:
+            failed.append(f"{key} = {v!r} (required {rule!r})")
+    m["require_failed"] = failed
+    return not failed
 
 
 # ---------------------------------------------------------------- plots and summary

@@ -34,7 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     ex = make_executor(spec.get("executor", "events"))
     bus = None
     if spec.get("local_topics"):
-        bus = localbus.LocalBus(spec["local_topics"], log=lambda s: print(f"process {spec['name']}: {s}", flush=True))
+        bus = localbus.LocalBus(spec["local_topics"], log=lambda s: print(f"process {spec['name']}: {s}", flush=True),
+                                mode=os.environ.get("SAFEMAV_LOCALBUS", "queue"))
     localbus.install(bus)
     nodes = []
     code = 0
@@ -81,6 +82,13 @@ def main(argv: list[str] | None = None) -> int:
         traceback.print_exc()
         code = 1
     finally:
+        for n in nodes:                    # the inputs that run callbacks on threads of their own first
+            close_inputs = getattr(n, "close_inputs", None)
+            if close_inputs:
+                try:
+                    close_inputs()
+                except Exception:
+                    traceback.print_exc()
         for n in reversed(nodes):
             close = getattr(n, "close", None)
             if close:

@@ -19,7 +19,14 @@ point).  Consequences, enforced or reported:
 - a subscriber must not keep the message object past its callback (copy what it keeps): the
   publisher may reuse it for its next message;
 - a publish from another thread (the MAVLink receive thread) is queued and delivered on the executor
-  thread, in order, so a node's callbacks never run concurrently;
+  thread, in order, so a node's callbacks never run concurrently; a drain task takes at most
+  ``drain_batch`` messages and queues the rest behind the executor's other events (see ``drain``);
+- ``mode="inline"`` (SAFEMAV_LOCALBUS=inline) instead delivers such a publish in the publishing
+  thread at once, under the bus's process-wide callback lock (``lock``), which the executor's
+  callbacks of the process's nodes then hold too (safemav.common.rosnode wraps them). Measured and
+  left off: with the whole 400 Hz chain on the MAVLink receive thread, the two threads fought for
+  the GIL and the IMU reached the recorder 0.4 s late (p99; hover --realtime crashed once, 0.08 m
+  RMSE with a 0.5 ms switch interval, against 0.003-0.03 m queued);
 - an exception in one subscriber is counted and logged, and the others still get the message.
 
 Without ``local_topics`` (``ros2 run``, ``--layout split``, tests) nothing changes: plain DDS.
@@ -130,7 +137,13 @@ def publish_adapted(publisher, native, to_cdr: Callable[[], bytes]) -> None:
 
 
 class LocalBus:
-    def __init__(self, topics: Iterable[str], log: Callable[[str], None] | None = None):
+    def __init__(self, topics: Iterable[str], log: Callable[[str], None] | None = None, mode: str = "queue",
+                 drain_batch: int = 4):
+        if mode not in ("inline", "queue"):
+            raise ValueError(f"local bus mode {mode!r}: must be inline or queue")
+        self.mode = mode
+        self.drain_batch = max(1, int(drain_batch))
+        self.lock = threading.RLock()             # the process's callback lock (see the module doc)
         self.topics = frozenset(topics)
         self._subs: dict[str, list[LocalSubscription]] = {t: [] for t in self.topics}
         self._pubs: dict[str, int] = {t: 0 for t in self.topics}
@@ -183,7 +196,7 @@ class LocalBus:
         subs = self._subs.get(topic)
         if not subs:
             return
-        if self._owner is not None and threading.get_ident() != self._owner:
+        if self.mode == "queue" and self._owner is not None and threading.get_ident() != self._owner:
             self._q.put((topic, msg, adapted, cdr))
             self.queued += 1
             if not self._wake_pending.is_set():
@@ -194,16 +207,40 @@ class LocalBus:
         self._call(subs, msg, adapted, cdr)
 
     def drain(self) -> None:
-        """Deliver what other threads published (executor thread)."""
+        """Deliver what other threads published (executor thread): at most ``drain_batch`` messages, then
+        the rest in a new task behind whatever the executor has queued meanwhile. Taking the whole
+        backlog in one task starved the process's DDS inputs: the EventsExecutor runs one event per
+        turn, first in, first out, so each DDS message (mocap, ground truth, diagnostics: ~400
+        events a second here) waited for a whole drain, and a loaded machine's longer drains left
+        them seconds late (issue 18)."""
         self._wake_pending.clear()
-        while True:
+        for _ in range(self.drain_batch):
             try:
                 topic, msg, adapted, cdr = self._q.get_nowait()
             except queue.Empty:
                 return
             self._call(self._subs.get(topic, ()), msg, adapted, cdr)
+        if not self._q.empty() and not self._wake_pending.is_set():
+            self._wake_pending.set()
+            if self._wake is not None:
+                self._wake()
+
+    def guard(self, fn: Callable) -> Callable:
+        """``fn`` run under the process's callback lock (what every executor callback of the process's
+        nodes is wrapped in)."""
+        lock = self.lock
+
+        def guarded(*args, **kwargs):
+            with lock:
+                return fn(*args, **kwargs)
+        guarded.__wrapped__ = fn
+        return guarded
 
     def _call(self, subs, msg, adapted: bool = False, cdr: Callable[[], bytes] | None = None) -> None:
+        with self.lock:
+            self._call_locked(subs, msg, adapted, cdr)
+
+    def _call_locked(self, subs, msg, adapted: bool, cdr) -> None:
         for s in list(subs):
             try:
                 if adapted:

@@ -7,6 +7,7 @@
 """
 from __future__ import annotations
 
+import inspect
 import math
 import signal
 import sys
@@ -205,8 +206,23 @@ class SafemavNode(Node):
             kind = "raw" if kwargs.get("raw") else "adapted" if adapt is not None else "msg"
             return bus.subscribe(topic, callback, self.get_name(), kind, adapt, msg_type)
         if adapt is not None:
-            return super().create_subscription(msg_type, topic, lambda m: callback(adapt(m)), qos_profile, **kwargs)
-        return super().create_subscription(msg_type, topic, callback, qos_profile, **kwargs)
+            return super().create_subscription(msg_type, topic, self._guarded(lambda m: callback(adapt(m))),
+                                               qos_profile, **kwargs)
+        return super().create_subscription(msg_type, topic, self._guarded(callback), qos_profile, **kwargs)
+
+    # with a local bus in "inline" mode the callbacks the executor runs hold the composed process's
+    # callback lock (safemav.common.localbus: the local 400 Hz chain then runs on the MAVLink receive thread)
+    def _guarded(self, fn):
+        bus = getattr(self, "_bus", None)
+        if bus is None or bus.mode != "inline" or fn is None or inspect.iscoroutinefunction(fn):
+            return fn
+        return bus.guard(fn)
+
+    def create_timer(self, timer_period_sec, callback, *args, **kwargs):
+        return super().create_timer(timer_period_sec, self._guarded(callback), *args, **kwargs)
+
+    def create_service(self, srv_type, srv_name, callback, *args, **kwargs):
+        return super().create_service(srv_type, srv_name, self._guarded(callback), *args, **kwargs)
 
     def create_serialized_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
         """``callback(cdr_bytes)``: a raw DDS subscription, or for a local topic of a composed process
@@ -228,10 +244,10 @@ class SafemavNode(Node):
             gcs = self.__dict__.setdefault("_wake_gcs", {})
             gc = gcs.get(fn)
             if gc is None:
-                gc = gcs[fn] = self.create_guard_condition(fn)
+                gc = gcs[fn] = self.create_guard_condition(self._guarded(fn))
             gc.trigger()
             return True
-        ex.create_task(fn)
+        ex.create_task(self._guarded(fn))
         return True
 
 

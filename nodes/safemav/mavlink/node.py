@@ -40,7 +40,7 @@ Time: command, mode, battery and attitude timeouts count the graph clock (simula
 simulation: a lockstep run gives the same timeline on a slow machine as on a fast one; wall time
 on the vehicle); only the link's heartbeat watchdog counts wall time (a stalled simulator is a lost
 link). Real time (issue 18): each IMU sample is handed over as it arrives (the fast path publishes it
-from the receive thread; in a composed process the local delivery is queued to the node thread,
+from the receive thread; in a composed process the local delivery runs there too (under the bus lock),
 which takes whatever queued up in one go when it was busy); ``imu_batch_hz`` > 0 hands the stream
 over once per control tick instead (measured slower: the tick's sample waits behind the others).
 
@@ -752,10 +752,15 @@ class MavlinkNode(SafemavNode):
         else:
             self._event(level, text)
 
-    def close(self) -> None:
+    def close_inputs(self) -> None:
+        """Stop the receive thread first (a composed process calls this on every node before closing any:
+        the thread runs the in-process 400 Hz chain, safemav.common.localbus)."""
         link = getattr(self, "link", None)
         if link is not None:
             link.close()
+
+    def close(self) -> None:
+        self.close_inputs()
         stop = getattr(self, "_srv_stop", None)
         if stop is not None and not stop.is_set():
             stop.set()
