@@ -187,11 +187,16 @@ class Px4Emulator:
     def __init__(self, plant: Plant, params: EmulatorParams | None = None,
                  udp: tuple[str, int] | None = ("127.0.0.1", 14540),
                  bind: tuple[str, int] | None = ("127.0.0.1", 0),
-                 on_tick: Callable[[TickInfo], None] | None = None):
+                 on_tick: Callable[[TickInfo], None] | None = None, face=None):
         self.plant = plant
         self.p = params or EmulatorParams()
         self.fcu = FlightStack(plant.vehicle, self.p.px4)
         self.on_tick = on_tick
+        # the link face: None = MAVLink over UDP (udp/bind); else an object that offers the vehicle over
+        # another link (sim.link = dds: safemav.sim.px4_dds.Px4DdsFace, PX4's uXRCE-DDS topics). It replaces
+        # poll(), the IMU and periodic streams and COMMAND_ACK (the hooks below); the flight stack, the
+        # commands (_command_acked) and the lockstep gate (setpoint_arrived) are this emulator's
+        self.face = face
         self.stats = {"rx_msgs": 0, "rx_bytes": 0, "tx_msgs": 0, "garbage": 0, "rejected": 0,
                       "setpoints": 0, "lockstep_timeouts": 0, "ticks": 0, "send_errors": 0}
         self._sock: socket.socket | None = None
@@ -265,6 +270,8 @@ class Px4Emulator:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._closed = False
+        if face is not None:
+            face.attach(self)
 
     # ------------------------------------------------------------------ public API
     @property
@@ -426,6 +433,9 @@ class Px4Emulator:
 
     def _periodic(self, t: float):
         """The streams of PX4's onboard link at their rates (sim time; at most one of each per tick)."""
+        if self.face is not None:           # hook: the face's own streams (/fmu/out/* over DDS)
+            self.face.periodic(t)
+            return
         nx, rt = self._next, self._rates
         for key, send in self._senders.items():
             rate = rt[key]
@@ -467,6 +477,10 @@ class Px4Emulator:
         self._tx.heartbeat_send(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, base, custom, status)
 
     def _send_imu(self, t: float):
+        if self.face is not None:           # hook: SensorCombined instead of HIGHRES_IMU
+            self.face.send_imu(t, self.plant.imu())
+            trace.record("emulator/imu_sent", int(t * 1e6) * 1000)
+            return
         s = self.plant.imu()
         acc = s.acc_B * _FRD
         gyr = s.gyro_B * _FRD
@@ -607,11 +621,16 @@ class Px4Emulator:
         self._tx.statustext_send(severity, text.encode()[:50])
 
     def _ack(self, command: int, result: int, sysid=0, compid=0):
+        if self.face is not None:           # hook: VehicleCommandAck to the command's source
+            self.face.command_ack(command, result, sysid, compid)
+            return
         self._tx.command_ack_send(command, result, 0, 0, sysid, compid)
 
     # ------------------------------------------------------------------ receiving
     def poll(self, timeout: float = 0.0) -> int:
         """Read and handle every waiting datagram (wait up to timeout for the first)."""
+        if self.face is not None:           # hook: the face's inbound messages, handled in this thread
+            return self.face.poll(timeout)
         if self._sock is None:
             if timeout > 0:
                 time.sleep(timeout)
@@ -661,6 +680,23 @@ class Px4Emulator:
         if not msgs and data:
             self.stats["garbage"] += 1
 
+    def setpoint_arrived(self, stamp: float) -> None:
+        """Lockstep gate (called for every setpoint the flight stack took, by the MAVLink side and by a
+        face): only a setpoint computed from this tick's data releases the next tick; a keep-alive repeat
+        of an older one does not count.  ``stamp``: the state time it was computed from [s] on the sim
+        clock (MAVLink time_usec / time_boot_ms, DDS ActuatorMotors.timestamp_sample); peers that send
+        no stamp (0) release the tick as before."""
+        if stamp > 0.0 and abs(stamp - self._t_tick_end) > self.p.sim_stamp_window_s:
+            stamp = 0.0     # the peer's own clock (MAVSDK: host steady clock), not the sim's: unstamped
+            self.stats["foreign_stamps"] = self.stats.get("foreign_stamps", 0) + 1
+        if stamp > 0.0:
+            self._stamped_stream = True
+            trace.record("emulator/setpoint_received", int(round(stamp * 1e6)) * 1000)
+        if stamp <= 0.0 or stamp >= self._t_tick_end - 1.5e-3:
+            self._new_setpoint = True
+        else:
+            self.stats["stale_setpoints"] = self.stats.get("stale_setpoints", 0) + 1
+
     def _for_us(self, m) -> bool:
         ts = getattr(m, "target_system", 0)
         return ts in (0, self.p.sysid)
@@ -677,25 +713,11 @@ class Px4Emulator:
                 return
             self.stats["setpoints"] += 1
             self.fcu.on_setpoint(sp)
-            # lockstep: only a setpoint computed from this tick's data releases the next tick.  The
-            # MAVLink node stamps setpoints with the time of the state they were computed from
-            # (time_usec / time_boot_ms on the sim clock); a keep-alive repeat of an older one does
-            # not count.  Peers that send no stamp (0) release the tick as before.
-            stamp = (m.time_usec * 1e-6 if mid == mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
-                     else m.time_boot_ms * 1e-3)
-            if stamp > 0.0 and abs(stamp - self._t_tick_end) > self.p.sim_stamp_window_s:
-                stamp = 0.0     # the peer's own clock (MAVSDK: host steady clock), not the sim's: unstamped
-                self.stats["foreign_stamps"] = self.stats.get("foreign_stamps", 0) + 1
-            if stamp > 0.0:
-                self._stamped_stream = True
-                if trace.enabled():
-                    us = m.time_usec if mid == mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET \
-                        else m.time_boot_ms * 1000
-                    trace.record("emulator/setpoint_received", int(us) * 1000)
-            if stamp <= 0.0 or stamp >= self._t_tick_end - 1.5e-3:
-                self._new_setpoint = True
-            else:
-                self.stats["stale_setpoints"] = self.stats.get("stale_setpoints", 0) + 1
+            # lockstep: the MAVLink node stamps setpoints with the time of the state they were computed
+            # from (time_usec / time_boot_ms on the sim clock)
+            us = (m.time_usec if mid == mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
+                  else m.time_boot_ms * 1000)
+            self.setpoint_arrived(int(us) * 1e-6)
             return
         if mid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
             self._command_acked(m.command, [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7],

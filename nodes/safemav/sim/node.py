@@ -1,10 +1,12 @@
 """Simulator node: the plant and the PixRacer emulator, with the graph's clock and the mocap.
 
 The emulator (its own thread) speaks MAVLink over UDP to the MAVLink node exactly as the PixRacer
-would; this node adds what the real lab provides besides the flight controller: ``/clock``
-(use_sim_time), the motion-capture pose ``/mocap/pose`` (with its noise and latency), and — for
-evaluation only — ``/ground_truth/odometry`` and ``/ground_truth/motors``.  Faults: scheduled by
-parameters (``fault.motor``, ``fault.at_s``, ``fault.efficiency``) or via ``/sim/inject_fault``.
+would — or, with ``link: dds``, PX4's uXRCE-DDS topics (/fmu/in, /fmu/out) to the px4_dds node, as
+PX4 + the Micro XRCE-DDS Agent would (:mod:`safemav.sim.px4_dds`); this node adds what the real lab
+provides besides the flight controller: ``/clock`` (use_sim_time), the motion-capture pose
+``/mocap/pose`` (with its noise and latency), and — for evaluation only — ``/ground_truth/odometry``
+and ``/ground_truth/motors``.  Faults: scheduled by parameters (``fault.motor``, ``fault.at_s``,
+``fault.efficiency``) or via ``/sim/inject_fault``.
 """
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ from .arm import SimArm, SimArmParams
 from .core import Plant
 from .emulator import EmulatorParams, Px4Emulator, TickInfo
 from .platform import PlatformContact, PlatformParams
+from .px4_dds import DdsFaceParams
 from .schema import SimConfig
 
 
@@ -54,6 +57,10 @@ class SimNodeParams(SimConfig):
     mocap_dropout: MocapDropout = section(MocapDropout)
     platform: PlatformParams = section(PlatformParams)   # moving-platform contact (landing), default off
     arm: SimArmParams = section(SimArmParams)
+    link: str = param("mavlink", choices=("mavlink", "dds"),
+                      doc="the face the emulated PixRacer offers: mavlink (UDP, to mavlink_host:mavlink_port) or "
+                          "dds (PX4's uXRCE-DDS topics /fmu/in, /fmu/out on this node: the px4_dds link)")
+    dds: DdsFaceParams = section(DdsFaceParams)
     seed: int = param(1, lo=0, doc="seed of every random process of the run")
     lockstep: bool = param(True, doc="advance only when the last tick's commands arrived (with a timeout)")
     realtime: bool = param(False, doc="follow the wall clock")
@@ -114,8 +121,13 @@ class SimNode(SafemavNode):
         self._n = 0
         self._last_mode = None
         self._timeouts_seen = 0
-        self.emu = Px4Emulator(self.plant, ep, udp=(p.mavlink_host, p.mavlink_port),
-                               bind=("127.0.0.1", p.bind_port), on_tick=self._on_tick)
+        if p.link == "dds":       # no UDP socket: PX4's /fmu topics on this node (safemav.sim.px4_dds)
+            from .px4_dds import Px4DdsFace
+            self.emu = Px4Emulator(self.plant, ep, udp=None, bind=None, on_tick=self._on_tick,
+                                   face=Px4DdsFace(self, p.dds))
+        else:
+            self.emu = Px4Emulator(self.plant, ep, udp=(p.mavlink_host, p.mavlink_port),
+                                   bind=("127.0.0.1", p.bind_port), on_tick=self._on_tick)
         if p.fault.motor > 0:
             self.emu.inject_fault(p.fault.motor - 1, p.fault.efficiency, p.fault.at_s)
             self.diag.set("scheduled_fault", f"motor {p.fault.motor} -> {p.fault.efficiency} at {p.fault.at_s} s")
@@ -133,7 +145,9 @@ class SimNode(SafemavNode):
         if self.p.lockstep and not self.p.realtime and self.p.lockstep_pose_echo:
             self._wait_for_estimator()
         self.emu.start()
-        self.diag.status(0, f"running, emulator on udp {self.emu.port}")
+        face = self.emu.face
+        self.diag.status(0, f"running, emulator on udp {self.emu.port}" if face is None
+                         else f"running, emulator on uXRCE-DDS ({face.topics_in['vehicle_command']} ...)")
 
     def _on_start(self, req, resp):
         if self.emu.running:

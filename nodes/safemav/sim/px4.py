@@ -174,9 +174,26 @@ class FlightStack:
         return out
 
     # ------------------------------------------------------------------ inputs
-    def on_setpoint(self, sp: Setpoint) -> None:
+    def on_setpoint(self, sp: Setpoint, proof_of_life: bool = True) -> None:
+        """A setpoint from the offboard link.  Over MAVLink every setpoint message is the offboard signal
+        (PX4's mavlink_receiver publishes offboard_control_mode with it); over uXRCE-DDS it is not
+        (``proof_of_life=False``): only OffboardControlMode is, see :meth:`on_offboard_signal`."""
         self.setpoint = sp
-        self.t_setpoint = max(self.t_setpoint, sp.t)
+        if proof_of_life:
+            self.t_setpoint = max(self.t_setpoint, sp.t)
+
+    def on_offboard_signal(self, t: float) -> None:
+        """uXRCE-DDS hook: an OffboardControlMode with a control flag set arrived at sim time t (PX4's
+        commander, offboard_control_update(): that, not a setpoint, keeps offboard available)."""
+        self.t_setpoint = max(self.t_setpoint, t)
+
+    def allocate(self, M_B, thrust_n: float) -> np.ndarray:
+        """uXRCE-DDS hook for OffboardControlMode.thrust_and_torque: PX4's control allocation of a body
+        moment M_B [N m] (FLU) and a collective thrust [N] to motor commands, with the rate loop off.  It is
+        this flight stack's mixer (pseudo-inverse of the vehicle's effectiveness, yaw gives way first, no
+        reversal: PX4's allocator knows neither failures nor the thesis's direction patterns)."""
+        c_T = float(self.vehicle.propulsion.command_from_thrust(max(float(thrust_n), 0.0) / 6.0, self.voltage))
+        return self._mix(np.asarray(M_B, dtype=float), c_T)
 
     def on_manual(self, t: float, x: float, y: float, z: float, r: float) -> None:
         self.manual = np.array([x, y, z, r], dtype=float)
