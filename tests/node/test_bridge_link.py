@@ -23,12 +23,7 @@ from safemav.common.rosnode import QOS_LATCHED
 from safemav_bridge import core, security
 from safemav_bridge.gcs import GroundLink
 from safemav_bridge.node import BridgeNode
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from safemav_tools.scenario import free_port
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +102,7 @@ def send_raw(ros, link, cmd, payload):
 
 
 def test_telemetry_keys_and_payloads_are_the_original_cdr(ros, keys):
-    port = free_port()
+    port = free_port("tcp")
     start_bridge(ros, keys, port)
     v = Vehicle(ros)
     extra = ros.node("extra")
@@ -169,7 +164,7 @@ def test_telemetry_keys_and_payloads_are_the_original_cdr(ros, keys):
 
 
 def test_rate_limit_per_topic(ros, keys):
-    port = free_port()
+    port = free_port("tcp")
     start_bridge(ros, keys, port, **{"rates.odometry_hz": 0.0, "rates.battery_hz": 2.0})
     n = ros.node("burst")
     pub = n.create_publisher(BatteryState, topics.BATTERY, 100)
@@ -193,7 +188,7 @@ def test_rate_limit_per_topic(ros, keys):
 
 
 def test_resync_latest_state_after_ground_reconnect(ros, keys):
-    port = free_port()
+    port = free_port("tcp")
     start_bridge(ros, keys, port)
     v = Vehicle(ros, state="Waypoint", armed=True)
     first = ground(keys, port)
@@ -214,7 +209,7 @@ def test_resync_latest_state_after_ground_reconnect(ros, keys):
 
 
 def test_command_round_trip_reaches_the_graph(ros, keys):
-    port = free_port()
+    port = free_port("tcp")
     start_bridge(ros, keys, port)
     v = Vehicle(ros, state="Idle", armed=False)
     link = ground(keys, port)
@@ -235,7 +230,7 @@ def test_command_round_trip_reaches_the_graph(ros, keys):
 
 
 def test_invalid_commands_are_rejected_with_their_reason(ros, keys):
-    port = free_port()
+    port = free_port("tcp")
     bridge = start_bridge(ros, keys, port, **{"commands.burst": 3, "commands.rate_per_s": 0.5})
     v = Vehicle(ros, state="Waypoint", armed=True)
     link = ground(keys, port)
@@ -281,7 +276,7 @@ def _raw_client(keys, port, user, password, cert=True, proto="tls", ca=None):
 
 
 def test_peers_without_credentials_or_outside_the_acl_get_nothing(ros, keys, tmp_path):
-    port = free_port()
+    port = free_port("tcp")
     start_bridge(ros, keys, port)
     v = Vehicle(ros, state="Waypoint", armed=True)
     pw = json.loads((keys / "secrets.json").read_text())["users"]["gcs"]
@@ -358,7 +353,7 @@ def test_missing_keys_stop_the_node_with_one_clear_line(ros, tmp_path):
 
 
 def test_bad_heartbeats_are_counted_and_do_not_count_as_a_link(ros, keys):
-    port = free_port()
+    port = free_port("tcp")
     bridge = start_bridge(ros, keys, port)
     link = ground(keys, port, heartbeat_hz=0)
     try:

@@ -31,16 +31,11 @@ from safemav.common.rosnode import QOS_LATCHED
 from safemav_bridge import security
 from safemav_bridge.gcs import GroundLink
 from safemav_bridge.node import BridgeNode
+from safemav_tools.scenario import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 SAFEMAV = [sys.executable, "-m", "safemav_tools.cli"]
 TIMEOUT_S = 2.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +71,7 @@ def test_killing_the_ground_station_mid_flight_changes_nothing_onboard(tmp_path,
     """The real closed loop hovers at 2 m with a ground station attached; the ground station is killed
     (SIGKILL); the bridge notices after link.timeout_s (3 s, params/bridge.yaml) and applies its policy
     (hold: the mission, already holding, keeps the same point); the flight goes on as before."""
-    port = free_port()
+    port = free_port("tcp")
     out = tmp_path / "run"
     env = dict(os.environ, SAFEMAV_BRIDGE_KEYS=str(keys), PYTHONUNBUFFERED="1")
     run = subprocess.Popen(SAFEMAV + ["sim", "hover_bridge", "--duration", "20", "--seed", "3", "--no-record", "--quiet",
@@ -172,7 +167,7 @@ def test_killing_the_ground_station_mid_flight_changes_nothing_onboard(tmp_path,
 
 def test_link_loss_policy_reaches_the_mission_once_after_the_timeout_and_a_new_ground_station_resyncs(ros, keys):
     """The link-loss mechanics, with a stub onboard graph (the real flight: the test above)."""
-    port = free_port()
+    port = free_port("tcp")
     bridge = ros.add(BridgeNode(overrides={
         "zenoh.keys_dir": str(keys), "zenoh.listen": f"tls/127.0.0.1:{port}",
         "link.timeout_s": TIMEOUT_S, "link.policy": "land"}, context=ros.context))
@@ -245,7 +240,7 @@ def test_link_loss_policy_reaches_the_mission_once_after_the_timeout_and_a_new_g
 
 
 def test_ground_station_reconnects_and_resyncs_after_a_bridge_restart(ros, keys):
-    port = free_port()
+    port = free_port("tcp")
     over = {"zenoh.keys_dir": str(keys), "zenoh.listen": f"tls/127.0.0.1:{port}"}
     first = ros.add(BridgeNode(overrides=over, context=ros.context))
     veh = ros.node("vehicle")

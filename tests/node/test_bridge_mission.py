@@ -31,13 +31,7 @@ from safemav_bridge import security
 from safemav_bridge.gcs import GroundLink
 from safemav_bridge.node import BridgeNode
 from safemav_tools.launch import load_graph, resolve
-
-
-def free_port() -> int:
-    import socket
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from safemav_tools.scenario import free_port
 
 
 @pytest.fixture(scope="module")
@@ -124,7 +118,7 @@ def ref_points(m: MultiDOFJointTrajectory) -> np.ndarray:
 
 
 def test_ground_commands_reach_the_real_mission_node_and_take_effect(ros, keys):
-    port = free_port()
+    port = free_port("tcp")
     over = launcher_overrides(keys, port)
     assert over["mission"]["mission"] == "hover" and over["mission"]["auto_start"] is True
     bridge = ros.add(BridgeNode(overrides=over["bridge"], context=ros.context))

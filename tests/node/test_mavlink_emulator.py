@@ -23,14 +23,7 @@ from safemav.mavlink import core as C
 from safemav.mavlink.node import FCU_ATTITUDE, MavlinkNode
 from safemav.sim.core import Plant
 from safemav.sim.emulator import EmulatorParams, Px4Emulator
-
-
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from safemav_tools.scenario import free_port
 
 
 class EmuRig:

@@ -26,15 +26,8 @@ from safemav.common.rosnode import QOS_STREAM
 from safemav.mavlink import core as C
 from safemav.mavlink.node import MavlinkNode
 from safemav.mavlink.peer import Px4LikePeer
+from safemav_tools.scenario import free_port
 
-
-
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 

@@ -20,14 +20,7 @@ from safemav.common.vehicle import Vehicle
 from safemav.mavlink import core as C
 from safemav.mavlink.node import SRV_OFFBOARD, MavlinkNode
 from safemav.mavlink.peer import Px4LikePeer, mavlink
-
-
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from safemav_tools.scenario import free_port
 
 
 class Rig:

@@ -8,16 +8,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from safemav.mavlink.link import MavLink  # noqa: E402
+from safemav_tools.scenario import free_port
 
 mavlink = mavutil.mavlink
-
-
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 class Sink:
