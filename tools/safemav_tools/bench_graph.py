@@ -86,11 +86,22 @@ def pose_latency(trace_dir: str) -> dict:
     return stats([(got[k] - pub[k]) * 1e-6 for k in got if k in pub])
 
 
-def run_variant(name: str, extra: list[str], duration: float, out: Path, seed: int) -> dict:
+def command_latency(trace_dir: str) -> dict:
+    """/motor_commands published → the setpoint taken by the emulated flight controller (MAVLink:
+    SET_ACTUATOR_CONTROL_TARGET off the wire; DDS: /fmu/in/actuator_motors), keyed by the IMU stamp."""
+    from safemav.common import trace
+    tr = trace.load(trace_dir)
+    pub = {trace.quantize_us(k): v for k, v in tr.get("/motor_commands", {}).items()}
+    got = {trace.quantize_us(k): v for k, v in tr.get("emulator/setpoint_received", {}).items()}
+    return stats([(got[k] - pub[k]) * 1e-6 for k in got if k in pub])
+
+
+def run_variant(name: str, extra: list[str], duration: float, out: Path, seed: int,
+                scenario: str = "showcase") -> dict:
     trace_dir = out / "trace"
     trace_dir.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, SAFEMAV_TRACE_DIR=str(trace_dir))
-    cmd = [sys.executable, "-m", "safemav_tools.cli", "sim", "showcase", "--realtime", "--seed", str(seed),
+    cmd = [sys.executable, "-m", "safemav_tools.cli", "sim", scenario, "--realtime", "--seed", str(seed),
            "--duration", str(duration), "--out", str(out / "run")] + extra
     log = open(out / "launcher.log", "w")
     p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
@@ -132,7 +143,7 @@ def run_variant(name: str, extra: list[str], duration: float, out: Path, seed: i
         m = json.loads((out / "run" / "metrics.json").read_text())
         mm = m.get("metrics", {})
         res["completed"] = m.get("completed")
-        res["metrics"] = {k: mm.get(k) for k in ("tracking_rmse_m", "failure_detection_delay_s", "altitude_loss_m",
+        res["metrics"] = {k: mm.get(k) for k in ("position_rmse_m", "detection_delay_s", "altitude_loss_m",
                                                    "recovered", "landed", "nmpc_deadline_misses", "nmpc_fallbacks",
                                                    "nmpc_solve_median_ms", "nmpc_solve_p99_ms", "nmpc_ticks",
                                                    "real_time_factor", "failure") if k in mm}
@@ -141,6 +152,7 @@ def run_variant(name: str, extra: list[str], duration: float, out: Path, seed: i
     res["topic_rates_hz"] = topic_rates(out / "run" / "flight.mcap")
     res["latency_from_imu_sample"] = chain_latency(str(trace_dir))
     res["mocap_pose_latency"] = pose_latency(str(trace_dir))
+    res["command_to_flight_controller"] = command_latency(str(trace_dir))
     logs = out / "run" / "logs"
     changes = 0
     for f in logs.glob("*.log"):
@@ -166,12 +178,40 @@ def topic_rates(mcap: Path) -> dict:
     return out
 
 
+def bench_px4_dds(duration: float, seed: int, tmp: Path, res: dict) -> dict:
+    """``safemav bench px4-dds`` (issue 21): the real-time showcase over the MAVLink link and over PX4's
+    uXRCE-DDS topics (the px4_dds node against the emulator's DDS face), one after the other in this
+    run: IMU sample → /imu and /motor_commands → the flight controller, medians and p99, and the
+    ratios DDS / MAVLink."""
+    variants = {}
+    for vname, scen in (("mavlink", "showcase"), ("dds", "showcase_dds")):
+        print(f"bench px4-dds: flying {scen} for {duration:.0f} s ...", file=sys.stderr, flush=True)
+        variants[vname] = run_variant(vname, [], duration, tmp / vname, seed, scenario=scen)
+    res["variants"] = variants
+    ratios = {}
+    for key, pick in (("imu_to_imu_topic", lambda v: (v.get("latency_from_imu_sample") or {}).get("/imu", {})),
+                      ("command_to_flight_controller", lambda v: v.get("command_to_flight_controller", {})),
+                      ("imu_to_flight_controller",
+                       lambda v: (v.get("latency_from_imu_sample") or {}).get("emulator/setpoint_received", {}))):
+        a, b = pick(variants["mavlink"]), pick(variants["dds"])
+        if a.get("median_ms") and b.get("median_ms"):
+            ratios[f"{key}_median_dds_over_mavlink"] = round(b["median_ms"] / a["median_ms"], 2)
+            ratios[f"{key}_p99_dds_over_mavlink"] = round(b["p99_ms"] / a["p99_ms"], 2)
+    a, b = variants["mavlink"].get("cpu_cores_onboard"), variants["dds"].get("cpu_cores_onboard")
+    if a and b:
+        ratios["cpu_onboard_dds_over_mavlink"] = round(b / a, 2)
+    res["ratios"] = ratios
+    return res
+
+
 def bench(name: str = "graph", quick: bool = False) -> dict:
     duration = float(os.environ.get("SAFEMAV_BENCH_GRAPH_S", "30" if quick else "70"))
     seed = 1
     tmp = Path(tempfile.mkdtemp(prefix="safemav-bench-graph-"))
     res: dict = {"name": name, "duration_s": duration, "cpus": os.cpu_count(),
                  "loadavg_1min_at_start": os.getloadavg()[0], "out": str(tmp)}
+    if name == "px4-dds":
+        return bench_px4_dds(duration, seed, tmp, res)
     variants = {}
     only = [v for v in os.environ.get("SAFEMAV_BENCH_GRAPH_VARIANTS", "").split(",") if v]
     for vname, extra in {**VARIANTS, **{k: v for k, v in EXTRA_VARIANTS.items() if k in only}}.items():
@@ -194,4 +234,4 @@ def bench(name: str = "graph", quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    print(json.dumps(bench(quick="--quick" in sys.argv)))
+    print(json.dumps(bench("px4-dds" if "px4-dds" in sys.argv else "graph", quick="--quick" in sys.argv)))

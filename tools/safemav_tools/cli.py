@@ -24,7 +24,7 @@ BENCHES = {
     "estimation": "safemav.estimation.bench", "sim": "safemav.sim.bench", "lmpc": "safemav.mpc.bench",
     "mavlink": "safemav.mavlink.bench", "record": "safemav.record.bench", "bridge": "safemav_bridge.bench",
     "tracker": "safemav.tracking.bench", "nmpc-arm": "safemav.arm.bench",
-    "graph": "safemav_tools.bench_graph",
+    "graph": "safemav_tools.bench_graph", "px4-dds": "safemav_tools.bench_graph",
 }
 
 # subcommand → "module:function" taking argv (each tool lives with its capability)
