@@ -226,12 +226,22 @@ def test_arming_is_refused_by_the_pre_arm_checks_and_the_refusal_comes_back(dds_
     rig.stream(lambda: rig.motors([0.5] * 6))
     ros.spin_for(0.3)
     rig.emu.call(lambda: rig.emu.fcu.sensor_failures.__setitem__("gyro", "off"))   # failure injection
+    # (emu.call runs at the emulator's next tick: wait for it, a loaded machine may take a while)
+    assert ros.spin_until(lambda: "gyro" in rig.emu.fcu.sensor_failures, 5)
     r = rig.call_arm(True)
     assert not r.success and "DENIED" in r.message and not rig.emu.fcu.armed, r.message
     assert rig.node.mode == "OFFBOARD"               # the mode switch before it was accepted
     rig.emu.call(lambda: rig.emu.fcu.sensor_failures.pop("gyro"))
-    r = rig.call_arm(True)
-    assert r.success, r.message
+    assert ros.spin_until(lambda: "gyro" not in rig.emu.fcu.sensor_failures, 5)
+    # healthy again: arming goes through. An operator's retry is allowed for: in a fresh-clone CI run
+    # the first try after the repair was DENIED once (the test's 50 Hz motor stream, a timer of this
+    # process, had lapsed under load, and with it the link's OffboardControlMode heartbeat)
+    for _ in range(5):
+        r = rig.call_arm(True)
+        if r.success:
+            break
+        ros.spin_for(0.5)
+    assert r.success, (r.message, rig.emu.fcu.prearm_failures(rig.emu.plant.t))
     assert ros.spin_until(lambda: rig.node.armed and rig.state and rig.state[-1].armed, 5)
 
 
