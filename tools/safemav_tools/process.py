@@ -82,26 +82,25 @@ def main(argv: list[str] | None = None) -> int:
         traceback.print_exc()
         code = 1
     finally:
-        for n in nodes:                    # the inputs that run callbacks on threads of their own first
-            close_inputs = getattr(n, "close_inputs", None)
-            if close_inputs:
-                try:
-                    close_inputs()
-                except Exception:
-                    traceback.print_exc()
-        for n in reversed(nodes):
-            close = getattr(n, "close", None)
-            if close:
-                try:
-                    close()
-                except Exception:
-                    traceback.print_exc()
+        _call_each(nodes, "close_inputs")  # the inputs that run callbacks on threads of their own first
+        _call_each(reversed(nodes), "close")
         ex.shutdown(timeout_sec=2.0)
         for n in reversed(nodes):
             n.destroy_node()
         rclpy.try_shutdown()
     print(f"process {spec['name']}: stopped", flush=True)
     return code
+
+
+def _call_each(nodes, method: str) -> None:
+    """``node.method()`` for each node that has it; an exception is printed and the others still run."""
+    for n in nodes:
+        fn = getattr(n, method, None)
+        if fn:
+            try:
+                fn()
+            except Exception:
+                traceback.print_exc()
 
 
 def _watch_foreign_publishers(bus, node) -> None:

@@ -237,7 +237,10 @@ class LocalBus:
         return guarded
 
     def _call(self, subs, msg, adapted: bool = False, cdr: Callable[[], bytes] | None = None) -> None:
-        with self.lock:
+        if self.mode == "inline":          # other threads deliver too: hold the process's callback lock
+            with self.lock:
+                self._call_locked(subs, msg, adapted, cdr)
+        else:                              # queue: every delivery is on the executor thread already
             self._call_locked(subs, msg, adapted, cdr)
 
     def _call_locked(self, subs, msg, adapted: bool, cdr) -> None:
