@@ -252,3 +252,27 @@ def test_time_going_backwards_and_params():
         P.build(AllocationParams, {"lam": (0.0, "test.yaml")})
     prm = P.build(AllocationParams, {"allow_reversal": (False, "w.yaml")})
     assert Allocator(prm).allowed_patterns.tolist() == [0]
+
+
+def test_pattern_qps_are_eq_4_8_for_every_pattern_and_a_failure_leaves_other_allocators_alone():
+    """The 64 pattern QPs are built at once from a geometry shared by every allocator of a vehicle (a
+    reconfiguration runs in the control chain at the moment of a failure): each H_k must still be
+    A(d_k)^T W A(d_k) + lambda I with the eq 4.7b bounds, and pinning a failed motor in one allocator
+    must not leak into another's bounds."""
+    p = dataclasses.replace(AllocationParams(), weights=(7.0, 9.0, 0.3, 2.0))
+    healthy, failed = Allocator(p), Allocator(p)
+    failed.set_failed(2, True)
+    W = np.diag(p.weights)
+    prop = p.vehicle.propulsion
+    for k in range(N_PATTERNS):
+        A = allocation_matrix(p.vehicle.arm_length_m, prop, PATTERN_DIRS[k])
+        for al in (healthy, failed):
+            assert np.allclose(al._As[k], A)
+            assert np.allclose(al._Hs[k], A.T @ W @ A + p.lam * np.eye(6))
+            assert np.allclose(al._Hinvs[k] @ al._Hs[k], np.eye(6), atol=1e-8)
+            assert np.allclose(al._AtWs[k], A.T @ W)
+        lo, hi = prop.bounds(PATTERN_DIRS[k])
+        assert np.array_equal(healthy._lo[k], lo) and np.array_equal(healthy._hi[k], hi)
+        assert failed._lo[k][2] == failed._hi[k][2] == 0.0
+        others = [i for i in range(6) if i != 2]
+        assert np.array_equal(failed._lo[k][others], lo[others])

@@ -57,3 +57,31 @@ def test_every_scenario_says_what_passing_means():
     assert len(files) > 10
     missing = [f.name for f in files if not (yaml.safe_load(f.read_text()) or {}).get("require")]
     assert missing == [], f"scenarios without require: {missing}"
+
+
+def _fault_series(z_after_failure):
+    """Hover at 2 m, motor 1 fails at 5 s, the landing reference descends from 15 s to 0.1 m at 17 s."""
+    t = np.arange(0.0, 20.0, 0.01)
+    gt = np.zeros((len(t), 11))
+    gt[:, 0], gt[:, 7] = t, 1.0
+    gt[:, 3] = np.where(t < 5.0, 2.0, z_after_failure(t))
+    ref = np.zeros((len(t), 8))
+    ref[:, 0], ref[:, 7] = t, 1.0
+    ref[:, 3] = np.clip(2.0 - 0.95 * (t - 15.0), 0.1, 2.0)
+    health = np.zeros((len(t), 25))
+    health[:, 0] = t
+    health[t >= 5.07, 19] = 1.0
+    return {"gt": gt, "ref": ref, "health": health}
+
+
+FAULT_SC = {"fault": {"motor": 1, "at_s": 5.0}}
+
+
+def test_a_vehicle_that_fell_is_not_recovered_when_the_landing_reference_reaches_it():
+    fell = E.fault(_fault_series(lambda t: np.full_like(t, 0.1)), FAULT_SC)
+    assert fell["ground_contact_after_failure"] is True
+    assert fell["recovered"] is False and fell["recovery_time_s"] is None
+    dip = E.fault(_fault_series(lambda t: 2.0 - 0.15 * np.exp(-(t - 5.0))), FAULT_SC)
+    assert dip["recovered"] is True and dip["ground_contact_after_failure"] is False
+    assert dip["detection_delay_s"] == pytest.approx(0.07, abs=0.011)
+    assert dip["altitude_loss_m"] == pytest.approx(0.15, abs=0.01)

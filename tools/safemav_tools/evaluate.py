@@ -80,9 +80,16 @@ def fault(series, sc: dict) -> dict:
         after = gt[(gt[:, 0] >= t_f) & (gt[:, 0] <= t_f + 3.0)]
         if len(before) and len(after):
             out["altitude_loss_m"] = float(max(0.0, before[:, 3].mean() - after[:, 3].min()))
-        # recovered: back within 0.2 m of the reference and yaw within 15 deg, and stays there ≥ 1 s
+        # recovered: back within 0.2 m of the reference and yaw within 15 deg, and stays there ≥ 1 s, before
+        # the reference descends for the landing (a vehicle that fell and lay on the ground would otherwise
+        # "recover" when the landing reference came down to it) and without touching the ground
         post = gt[gt[:, 0] >= t_f]
         rr = _interp_rows(post[:, 0], ref[:, 0], ref[:, 1:8])
+        z_f = float(_interp_rows(np.array([t_f]), ref[:, 0], ref[:, 3:4])[0, 0])
+        low = np.nonzero(rr[:, 2] < 0.8 * z_f)[0]
+        if len(low):
+            post, rr = post[:low[0]], rr[:low[0]]
+        out["ground_contact_after_failure"] = bool(len(post) and post[:, 3].min() < 0.15 and z_f > 0.5)
         ok = (np.linalg.norm(post[:, 1:4] - rr[:, :3], axis=1) < 0.2) & \
              (np.array([abs(_wrap(quat.yaw(a) - quat.yaw(b))) for a, b in zip(post[:, 4:8], rr[:, 3:7])]) < math.radians(15))
         rec_t = None
@@ -91,7 +98,9 @@ def fault(series, sc: dict) -> dict:
             if ok[i:i + win].all():
                 rec_t = float(post[i, 0] - t_f)
                 break
-        out["recovered"] = rec_t is not None
+        out["recovered"] = rec_t is not None and not out["ground_contact_after_failure"]
+        if not out["recovered"]:
+            rec_t = None
         out["recovery_time_s"] = rec_t
         tr = tracking(series, t0=t_f + (rec_t or 3.0))
         if tr:

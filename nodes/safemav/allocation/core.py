@@ -40,6 +40,26 @@ N_PATTERNS = 1 << N_MOTORS
 PATTERN_DIRS = ((np.arange(N_PATTERNS)[:, None] >> np.arange(N_MOTORS)[None, :]) & 1).astype(np.bool_)
 
 
+_GEOMETRY: dict = {}
+
+
+def _pattern_geometry(arm_length_m: float, prop) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A(d) (64, 4, 6) of eq 4.8 and the eq 4.7b bounds (64, 6) of every direction pattern; they depend
+    on the geometry and the propulsion only (not on the weights or the failures), so they are made once
+    per vehicle. Shared: callers copy what they change (not flagged read-only, which numba would compile
+    the kernels for again)."""
+    key = (float(arm_length_m), float(prop.k_M_pos), float(prop.k_M_neg), float(prop.f_min_pos),
+           float(prop.f_max_pos), float(prop.f_min_neg), float(prop.f_max_neg))
+    g = _GEOMETRY.get(key)
+    if g is None:
+        As = np.stack([veh.allocation_matrix(arm_length_m, prop, PATTERN_DIRS[k]) for k in range(N_PATTERNS)])
+        bounds = [prop.bounds(PATTERN_DIRS[k]) for k in range(N_PATTERNS)]
+        lo = np.stack([b[0] for b in bounds]).astype(float)
+        hi = np.stack([b[1] for b in bounds]).astype(float)
+        g = _GEOMETRY[key] = (As, lo, hi)
+    return g
+
+
 @dataclass(frozen=True)
 class AllocationParams:
     vehicle: Vehicle = section(Vehicle)
@@ -171,21 +191,15 @@ class Allocator:
             W[2] = p.drop_yaw_weight
         self._W = W
         allowed = np.all(~PATTERN_DIRS | reversible[None, :], axis=1)
-        As = np.empty((N_PATTERNS, 4, N_MOTORS))
-        Hs = np.empty((N_PATTERNS, N_MOTORS, N_MOTORS))
-        Hinvs = np.empty_like(Hs)
-        AtWs = np.empty((N_PATTERNS, N_MOTORS, 4))
-        lo = np.empty((N_PATTERNS, N_MOTORS))
-        hi = np.empty((N_PATTERNS, N_MOTORS))
-        for k in range(N_PATTERNS):
-            A = veh.allocation_matrix(v.arm_length_m, prop, PATTERN_DIRS[k])
-            As[k] = A
-            AtWs[k] = A.T * W[None, :]
-            Hs[k] = AtWs[k] @ A + p.lam * np.eye(N_MOTORS)
-            Hinvs[k] = np.linalg.inv(Hs[k])
-            lo[k], hi[k] = prop.bounds(PATTERN_DIRS[k])
-            lo[k][failed] = 0.0
-            hi[k][failed] = 0.0
+        As, lo0, hi0 = _pattern_geometry(v.arm_length_m, prop)
+        # the 64 pattern QPs at once (a reconfiguration runs in the control chain at the moment of a
+        # motor failure: ~0.2 ms here, where the per-pattern loop took 2-9 ms in the real-time graph)
+        AtWs = np.ascontiguousarray(np.transpose(As, (0, 2, 1)) * W[None, None, :])
+        Hs = AtWs @ As + p.lam * np.eye(N_MOTORS)[None]
+        Hinvs = np.linalg.inv(Hs)
+        lo, hi = lo0.copy(), hi0.copy()
+        lo[:, failed] = 0.0
+        hi[:, failed] = 0.0
         self._As, self._Hs, self._Hinvs, self._AtWs = As, Hs, Hinvs, AtWs
         self._lo, self._hi, self._allowed = lo, hi, allowed
 

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import inspect
+import os
 import math
 import signal
 import sys
@@ -204,7 +205,8 @@ class SafemavNode(Node):
         bus = getattr(self, "_bus", None)
         if bus is not None and bus.serves(topic):
             kind = "raw" if kwargs.get("raw") else "adapted" if adapt is not None else "msg"
-            return bus.subscribe(topic, callback, self.get_name(), kind, adapt, msg_type)
+            return bus.subscribe(topic, _profiled(callback, f"{self.get_name()}:local {topic}"), self.get_name(),
+                                 kind, adapt, msg_type)
         if adapt is not None:
             return super().create_subscription(msg_type, topic, self._guarded(lambda m: callback(adapt(m))),
                                                qos_profile, **kwargs)
@@ -213,6 +215,7 @@ class SafemavNode(Node):
     # with a local bus in "inline" mode the callbacks the executor runs hold the composed process's
     # callback lock (safemav.common.localbus: the local 400 Hz chain then runs on the MAVLink receive thread)
     def _guarded(self, fn):
+        fn = _profiled(fn, f"{self.get_name()}:{getattr(fn, '__qualname__', fn)}")
         bus = getattr(self, "_bus", None)
         if bus is None or bus.mode != "inline" or fn is None or inspect.iscoroutinefunction(fn):
             return fn
@@ -317,6 +320,41 @@ def share_clock(nodes) -> int:
             removed += 1
         src.attach_clock(n.get_clock())
     return removed
+
+
+_CB_PROFILE = os.environ.get("SAFEMAV_CB_PROFILE")
+_CB_ROWS: list = []
+
+
+def _dump_cb_profile() -> None:
+    with open(f"{_CB_PROFILE}-{os.getpid()}.txt", "w") as fh:
+        for t0, d, lab in _CB_ROWS:
+            fh.write(f"{t0:.6f} {d * 1e3:.3f} {lab}\n")
+
+
+if _CB_PROFILE:
+    import atexit
+    atexit.register(_dump_cb_profile)
+
+
+def _profiled(fn, label: str):
+    """Developer aid (``SAFEMAV_CB_PROFILE=PATH``): the wall duration of every callback over 1 ms, with
+    its start (perf_counter s), written to ``PATH-<pid>.txt`` at exit: what holds up a composed
+    process's executor. A local topic's delivery runs inside its publisher's callback, so durations
+    nest. Off: the callback itself, no wrapper."""
+    if not _CB_PROFILE or fn is None or inspect.iscoroutinefunction(fn):
+        return fn
+    import time as _t
+
+    def run(*a, **k):
+        t0 = _t.perf_counter()
+        try:
+            return fn(*a, **k)
+        finally:
+            d = _t.perf_counter() - t0
+            if d > 1e-3:
+                _CB_ROWS.append((t0, d, label))
+    return run
 
 
 def freeze_heap() -> None:

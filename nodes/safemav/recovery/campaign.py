@@ -29,6 +29,10 @@ def _ints(s: str) -> list[int]:
     return [int(x) for x in s.split(",") if x.strip()]
 
 
+def _floats(s: str) -> list[float]:
+    return [float(x) for x in s.split(",") if x.strip()]
+
+
 def _recovery(setup: Setup, sets: list[str], enabled: bool) -> RecoveryParams:
     flat = {k: (v, "defaults") for k, v in P.to_flat(setup.recovery).items()}
     for s in sets:
@@ -71,6 +75,8 @@ def main(argv=None) -> int:
     ap.add_argument("--known-failure", action="store_true",
                     help="no EKF: the failure is declared detect_delay s after the injection")
     ap.add_argument("--detect-delay", type=float, default=0.085)
+    ap.add_argument("--latency-ms", default="0",
+                    help="state sample -> motor command delay(s), comma-separated (the graph's real-time chain)")
     ap.add_argument("--set", action="append", default=[], metavar="NODE.KEY=VALUE",
                     help="override nmpc./allocation./fault./sim./recovery. parameters")
     ap.add_argument("--json", default=None, help="write the JSON here instead of stdout")
@@ -81,14 +87,15 @@ def main(argv=None) -> int:
     rp = _recovery(setup, a.set, not a.no_policy)
     rows = []
     hdr = (f"{'scen':6s} {'mot':>3s} {'seed':>4s} {'rec':>4s} {'det_s':>6s} {'alt_m':>6s} {'maxe_m':>6s} "
-           f"{'maxyaw':>6s} {'rmse_m':>6s} {'trec_s':>6s} {'rev':>3s}")
+           f"{'maxyaw':>6s} {'rmse_m':>6s} {'trec_s':>6s} {'rev':>3s} {'lat_ms':>6s}")
     if not a.quiet:
         print(hdr)
     for scen in a.scenarios.split(","):
         for m in _ints(a.motors):
-            for seed in _ints(a.seeds):
+            for seed, lat in [(s, l) for s in _ints(a.seeds) for l in _floats(a.latency_ms)]:
                 case = Case(motor=m - 1, scenario=scen, seed=seed, imu_noise=not a.no_noise,
-                            strategy=a.strategy, known_failure=a.known_failure, detect_delay_s=a.detect_delay)
+                            strategy=a.strategy, known_failure=a.known_failure, detect_delay_s=a.detect_delay,
+                            latency_s=lat * 1e-3)
                 r = run(setup, case, rp)
                 row = r.row()
                 rows.append(row)
@@ -97,7 +104,7 @@ def main(argv=None) -> int:
                         else f"{v:.{n}f}"
                     print(f"{scen:6s} {m:3d} {seed:4d} {'yes' if r.recovered else 'NO':>4s} {f(row['detect_delay_s']):>6s} "
                           f"{f(row['alt_loss_m']):>6s} {f(row['max_pos_err_m'], 2):>6s} {f(row['max_yaw_err_deg'], 0):>6s} "
-                          f"{f(row['rmse_post_m']):>6s} {f(row['recovery_time_s'], 2):>6s} {row['reversals']:3d}",
+                          f"{f(row['rmse_post_m']):>6s} {f(row['recovery_time_s'], 2):>6s} {row['reversals']:3d} {lat:6.1f}",
                           flush=True)
     summary = {s: summarise([r for r in rows if r["scenario"] == s]) for s in a.scenarios.split(",")}
     summary["all"] = summarise(rows)

@@ -50,6 +50,9 @@ class Case:
     known_failure: bool = False     # True: skip the EKF, declare at t_fail + detect_delay_s
     detect_delay_s: float = 0.085
     m_ext_B: tuple = (0.0, 0.0, 0.0)  # constant body moment (N m), e.g. a yaw-moment model mismatch
+    delay_comp_s: float = 0.0       # the NMPC starts from the state predicted this far ahead (nmpc.delay_compensation_s)
+    latency_s: float = 0.0          # state sample -> command at the motors (whole plant steps of 1 ms):
+                                    # the graph's IMU -> mixer chain, ~3-8 ms in real time (safemav bench graph)
 
 
 @dataclass
@@ -76,7 +79,7 @@ class Result:
     def row(self) -> dict:
         d = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("case", "trace")}
         d.update(motor=self.case.motor + 1, scenario=self.case.scenario, seed=self.case.seed,
-                 strategy=self.case.strategy)
+                 strategy=self.case.strategy, latency_ms=round(self.case.latency_s * 1e3, 3))
         for k, v in d.items():
             if isinstance(v, float) and not math.isfinite(v):
                 d[k] = None
@@ -204,6 +207,10 @@ def run(setup: Setup, case: Case, recovery: RecoveryParams | None = None, trace:
         return ref, Pk[0], Yk[0]
 
     n_ctrl = int(round(duration * 100))
+    lag_steps = int(round(case.latency_s / 0.001))
+    u_last = np.array([0.0, 0.0, 0.0, npar.vehicle.hover_thrust_n])
+    queue: list = []                # (plant step index at which the command takes effect, command)
+    cmd_active = None
     t_det = math.nan
     det_motor = -1
     pending_nmpc = None
@@ -225,20 +232,28 @@ def run(setup: Setup, case: Case, recovery: RecoveryParams | None = None, trace:
         if ch is not None:
             apply_nmpc(nm, ch[0])
             apply_allocation(al, ch[1])
+        if case.delay_comp_s > 0:       # as the NMPC node: start from the state the command will act on
+            from safemav.nmpc.model import predict
+            x = predict(x, u_last, case.delay_comp_s, npar.vehicle.mass_kg, np.asarray(npar.vehicle.inertia_kgm2))
         sol = nm.solve(x, ref)
+        u_last = np.clip(sol.u0, nm.u_min, nm.u_max)
         res = al.allocate(sol.u0, t)
         f = res.f
         s = np.where(np.abs(f) > 1e-3, np.sign(f), last_sign)
         reversals += int(np.sum(s != last_sign))
         last_sign = s
         V = plant.battery().voltage_v
-        cmd = sim.vehicle.propulsion.command_from_thrust(f, V)
+        queue.append((k * 10 + lag_steps, sim.vehicle.propulsion.command_from_thrust(f, V)))
         for j in range(10):
             tj = t + j * 0.001
             if not fail_injected and tj >= t_fail - 1e-9:
                 plant.inject_fault(case.motor, 0.0)
                 fail_injected = True
-            plant.step(0.001, cmd)
+            while queue and queue[0][0] <= k * 10 + j:
+                cmd_active = queue.pop(0)[1]
+            if cmd_active is None:      # before the first command arrives: the first one (trim)
+                cmd_active = queue[0][1]
+            plant.step(0.001, cmd_active)
             if j in (1, 4, 6, 9) and math.isnan(t_det):       # ~400 Hz (2.5 ms mean)
                 tt = t + (j + 1) * 0.001
                 if case.known_failure:

@@ -390,6 +390,12 @@ class Px4Emulator:
         mocap_new = []
         for _ in range(self._steps_per_tick):
             if self._step_i % self.p.rate_loop_divisor == 0:
+                if self._rt_ref is not None:
+                    # real time: what arrived since the last sample is the flight controller's input at
+                    # this rate-loop step, as PX4's link thread hands it over; a sim running slightly
+                    # behind the wall clock does not wait in _pace and would otherwise take it only at
+                    # the next tick (up to 10 ms late: the 13 ms p99 of a setpoint's age at the mixer)
+                    self.poll()
                 st = P.state
                 self._cmd = fcu.update(P.t, dt * self.p.rate_loop_divisor, st)
             P.step(dt, self._cmd)
