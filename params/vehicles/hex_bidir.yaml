@@ -19,6 +19,11 @@
         f_max_neg: 0.0
         bidirectional: true
         t_hyst_s: 0.1                      # Table 4.2
+        # A reversal from speed takes 0.25-0.4 s on the simulated ESCs (braking to stall, 50 ms restart, spin-up).
+        # t_reverse_s > 0 makes the allocation count a reversing motor out for that long. Off: with 0.3 s the
+        # showcase was the same (lockstep, 6 seeds with the real-time link delay: RMSE 0.048-0.060 against
+        # 0.039-0.058 m, altitude loss 0.12-0.21 against 0.11-0.21 m; real time 3 of 4 recovered either way)
+        t_reverse_s: 0.0
         # ASSUMED: eq 2.9 curves; Fig 2.8 shows them without numbers. 4S range, omega(c=1) ~ 60 rad/s per V
         pwm_voltages_v: [13.2, 14.0, 14.8, 15.6, 16.4, 16.8]
         pwm_a2: [-198.0, -210.0, -222.0, -234.0, -246.0, -252.0]

@@ -276,3 +276,40 @@ def test_pattern_qps_are_eq_4_8_for_every_pattern_and_a_failure_leaves_other_all
         assert failed._lo[k][2] == failed._hi[k][2] == 0.0
         others = [i for i in range(6) if i != 2]
         assert np.array_equal(failed._lo[k][others], lo[others])
+
+
+def _with_t_reverse(t_rev: float, **kw) -> AllocationParams:
+    prm = AllocationParams(**kw)
+    return dataclasses.replace(prm, vehicle=dataclasses.replace(
+        prm.vehicle, propulsion=dataclasses.replace(prm.vehicle.propulsion, t_reverse_s=t_rev)))
+
+
+def test_a_reversing_motor_is_counted_out_until_it_has_reversed():
+    """Motor 1 failed: +Mz at hover reverses motor 4. For t_reverse_s the wrench is made without it (its
+    command stays in the new direction so that the ESC reverses), then it is used again."""
+    u = np.array([0.2, -0.1, 0.05, MG])
+    plain = Allocator(_with_t_reverse(0.0, failure_strategy="reverse_opposite"))
+    slow = Allocator(_with_t_reverse(0.3, failure_strategy="reverse_opposite"))
+    for al in (plain, slow):
+        al.set_failed(0)
+    r0, r1 = plain.allocate(u, 1.0), slow.allocate(u, 1.0)
+    assert r0.reversed[3] and r1.reversed[3] and r1.f[3] == r0.f[3] < -0.1   # the ESC is told to reverse
+    # the other motors alone: the best box-QP solution with f1 = f4 = 0
+    lo, hi = slow._lo[r1.pattern].copy(), slow._hi[r1.pattern].copy()
+    lo[3] = hi[3] = 0.0
+    A, W = slow._As[r1.pattern], slow._W
+    ref = lsq_linear(np.vstack([np.sqrt(W)[:, None] * A, np.sqrt(slow.params.lam) * np.eye(6)]),
+                     np.concatenate([np.sqrt(W) * u, np.zeros(6)]), bounds=(lo, hi + 1e-12))
+    others = [1, 2, 4, 5]
+    np.testing.assert_allclose(r1.f[others], ref.x[others], atol=1e-6)
+    f_made = r1.f.copy()
+    f_made[3] = 0.0
+    np.testing.assert_allclose(r1.u_achieved, A @ f_made, atol=1e-9)
+    assert not np.allclose(r1.f[others], r0.f[others], atol=1e-3)
+    assert slow.n_transition_ticks == 1
+    r2 = slow.allocate(u, 1.2)                                # still reversing
+    assert r2.f[3] < -0.1 and np.allclose(r2.f[others], r1.f[others])
+    r3 = slow.allocate(u, 1.31)                               # reversed: the plain allocation again
+    np.testing.assert_allclose(r3.f, r0.f, atol=1e-9)
+    np.testing.assert_allclose(r3.u_achieved, r0.u_achieved, atol=1e-9)
+    assert slow.n_transition_ticks == 2

@@ -233,3 +233,22 @@ def test_recover_and_info_cli(tmp_path, capsys):
     assert 0 < res["messages"] < 400 and not res["complete"] and res["bytes_lost"] > 0
     assert main(["info", str(tmp_path / "cut.recovered.mcap"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["messages"] == res["messages"]
+
+
+def test_readable_is_the_file_itself_or_its_recovered_copy(tmp_path):
+    """A killed recorder leaves a file without its footer: readers get its recovered copy, made once."""
+    from safemav.record.bag import is_complete, readable
+    w = _writer(tmp_path / "k.mcap", chunk_size_bytes=4096)
+    order = _write(w, 300)
+    (path,) = w.close()
+    assert is_complete(path) and readable(path) == path
+    cut = tmp_path / "killed.mcap"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size * 3 // 4])
+    assert not is_complete(cut)
+    rec = readable(cut)
+    assert rec == tmp_path / "killed.recovered.mcap" and is_complete(rec)
+    got = _read(rec)
+    assert 0.5 * len(order) < len(got) < len(order)
+    assert _decoded(got) == _expected(order[:len(got)])
+    t0 = rec.stat().st_mtime_ns
+    assert readable(cut) == rec and rec.stat().st_mtime_ns == t0        # reused, not rebuilt

@@ -561,3 +561,53 @@ def test_every_mocap_sample_reaches_a_tick_even_with_latency_jitter():
     for _ in range(300):
         emu.tick()
     assert len(seen) >= 295 and seen == list(range(seen[0], seen[0] + len(seen))), seen[:20]
+
+
+def test_lockstep_lets_go_of_a_peer_that_stopped_so_the_failsafe_runs_in_sim_time(link):
+    """A graph that stops answering (a killed onboard process) must not hold the vehicle's clock: after
+    lockstep_release_after timeouts in a row the emulator runs free and PX4's offboard-loss failsafe lands."""
+    client, emu, ticks = link
+    emu.p = dataclasses.replace(emu.p, lockstep_timeout_s=0.2)
+    client.wait("HEARTBEAT")
+    with Streamer(client, 40.0, thrust=0.5):
+        time.sleep(0.3)
+        assert client.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MAIN_OFFBOARD, 0).result == 0
+        assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
+        client.wait("HEARTBEAT", lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        time.sleep(0.3)
+    k0, to0 = emu.stats["ticks"], emu.stats["lockstep_timeouts"]
+    t0 = time.monotonic()
+    while emu.fcu.main_mode == MAIN_OFFBOARD and time.monotonic() - t0 < 5.0:
+        time.sleep(0.02)
+    # 3 timeouts of 0.2 s, then the 0.5 s of COM_OF_LOSS_T at up to 4x real time: well within 5 s; held in
+    # lockstep it would have taken 50 timeouts (10 s). On the ground the failsafe's mode is POSCTL, in the
+    # air AUTO.LAND (tests/scenario/test_graph_faults.py)
+    assert emu.fcu.main_mode in (MAIN_POSCTL, MAIN_AUTO) and emu.fcu.n_offboard_losses == 1, emu.fcu.mode_name
+    assert emu.stats["lockstep_timeouts"] - to0 == emu.p.lockstep_release_after
+    assert emu.stats.get("lockstep_releases") == 1
+    assert emu.stats["ticks"] - k0 >= 50
+
+
+def test_lockstep_link_delay_has_the_measured_median_and_p99_and_keeps_the_setpoints_in_order():
+    from safemav.sim.node import link_delay_sampler
+    f = link_delay_sampler(0.003, 0.013, seed=4)
+    d = np.array([f() for _ in range(40000)])
+    assert np.median(d) == pytest.approx(0.003, rel=0.03)
+    assert np.percentile(d, 99) == pytest.approx(0.013, rel=0.08)
+    assert d.min() >= 0.001
+    g = link_delay_sampler(0.003, 0.013, seed=4)
+    assert [g() for _ in range(5)] == list(d[:5])                       # seeded
+    emu = Px4Emulator(Plant(), udp=None, bind=None)
+    seq = iter([0.012, 0.001, 0.004])                                  # a late one, then two quick ones
+    emu.set_link_delay(lambda: next(seq))
+    for k in range(3):
+        m = mavlink.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0.1 * (k + 1)] * 6 + [0, 0])
+        emu.handle_message(m)
+    due = [t for t, _ in emu._delayed]
+    assert due == sorted(due) and due[0] == pytest.approx(emu.plant.t + 0.012)   # no overtaking
+    assert emu.fcu.setpoint is None                                    # nothing reached the mixer yet
+    emu.tick()                                                         # 10 ms: the first is not due yet
+    assert len(emu._delayed) == 3
+    emu.tick()
+    assert not emu._delayed and np.allclose(emu.fcu.setpoint.motors[:6], 0.3)   # the newest, in order
+    emu.close()

@@ -108,6 +108,42 @@ def fault(series, sc: dict) -> dict:
     return out
 
 
+def graph_fault(series, sc: dict) -> dict:
+    """A process of the graph killed in flight (``kill: {process, at_s}``, issue 19 item 5): what the
+    flight controller did without it and what the recording kept. From the simulator's side only (ground
+    truth and the flight controller's events on /diagnostics): the killed process may be the one that
+    reported everything else.
+
+    - ``failsafe_delay_s``: the kill to the flight controller landing: the MAVLink node's AUTO.LAND request
+      when its controllers went silent (``mavlink.land_on_stale``), or PX4's own offboard-loss failsafe
+      (COM_OF_LOSS_T after the last setpoint) when the link itself died;
+    - ``disarmed_after_kill``, ``landed``: the failsafe landing ended on the ground, disarmed;
+    - ``drift_m`` / ``climb_m``: how far the vehicle moved sideways / upwards from where it was at the kill
+      (a vehicle flying on on stale commands drifts or climbs away);
+    - ``recording_gap_s``: the kill to the newest /odometry sample in the recording (what a killed recorder
+      loses: its unfinished chunk)."""
+    k = sc.get("kill")
+    if not k:
+        return {}
+    t_k = float(k["at_s"])
+    out: dict = {"killed_process": str(k["process"]), "kill_time_s": t_k}
+    ev = [(t, msg) for t, name, _, msg in series.get("events", []) if t >= t_k - 1e-6 and name.startswith("sim")]
+    fs = next((t for t, msg in ev if msg.startswith("flight controller:") and "LAND" in msg), None)
+    out["failsafe_delay_s"] = None if fs is None else float(fs - t_k)
+    out["disarmed_after_kill"] = any("disarmed" in msg for _, msg in ev)
+    gt = series["gt"]
+    if len(gt):
+        at = gt[np.searchsorted(gt[:, 0], t_k).clip(0, len(gt) - 1)]
+        post = gt[gt[:, 0] >= t_k]
+        out["altitude_at_kill_m"] = float(at[3])
+        out["drift_m"] = float(np.max(np.linalg.norm(post[:, 1:3] - at[1:3], axis=1))) if len(post) else None
+        out["climb_m"] = float(max(0.0, post[:, 3].max() - at[3])) if len(post) else None
+        out.update(landed(series))
+    od = series.get("odom", np.zeros((0, 1)))
+    out["recording_gap_s"] = float(max(0.0, t_k - od[:, 0].max())) if len(od) and od.shape[1] > 1 else None
+    return out
+
+
 def landed(series) -> dict:
     gt = series["gt"]
     if not len(gt):
@@ -472,6 +508,7 @@ def evaluate(kind: str, series: dict, sc: dict, wall_s: float) -> dict:
     m.update(step(series, sc))
     if sc.get("end_state") == "Landed":
         m.update(landed(series))
+    m.update(graph_fault(series, sc))
     if kind == "hover":
         tr = tracking(series, t0=settle)
         m["hover_rmse_m"] = tr.get("position_rmse_m")
@@ -705,5 +742,9 @@ def print_summary(doc: dict, plots, mcap, out: Path) -> None:
     for p in plots:
         print(f"  plot:    {p}")
     if mcap:
-        print(f"  MCAP:    {mcap}")
+        rec = Path(mcap).with_name(Path(mcap).stem + ".recovered.mcap")
+        if rec.is_file():          # a killed recorder's file (kill scenarios): readers take the recovered copy
+            print(f"  MCAP:    {mcap} (truncated where its recorder was killed; readable copy: {rec.name})")
+        else:
+            print(f"  MCAP:    {mcap}")
         print(f"           open it with: safemav report {mcap} --out {out / 'report'}   (or Foxglove Studio)")

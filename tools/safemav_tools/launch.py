@@ -252,6 +252,14 @@ class Launcher:
                 waiting.append(spec.name)
         return waiting
 
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> int:
+        """Send ``sig`` to process ``name`` alone (not its group: a graph fault, not a shutdown); its pid."""
+        for spec, child in self.children:
+            if spec.name == name:
+                os.kill(child.pid, sig)
+                return child.pid
+        raise LaunchError(f"no process {name!r}")
+
     def dead(self) -> list[tuple[str, int]]:
         return [(s.name, c.returncode) for s, c in self.children if c.poll() is not None]
 

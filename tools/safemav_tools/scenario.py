@@ -117,7 +117,9 @@ def run_scenario(args) -> int:
         only = None
         if args.no_record:
             only = node_names - {"recorder"}
-        procs = resolve(graph, extra_files, auto + sets, mode=args.mode, use_sim_time=not real, only=only,
+        # the scenario's layout (kill scenarios: which processes there are to kill) unless the command line says
+        mode = sc.get("layout", "file") if args.mode == "file" else args.mode
+        procs = resolve(graph, extra_files, auto + sets, mode=mode, use_sim_time=not real, only=only,
                         executor=getattr(args, "executor", "events"))
     except (LaunchError, P.ParamError) as e:
         print(f"safemav: {e}", file=sys.stderr)
@@ -177,6 +179,7 @@ def run_scenario(args) -> int:
     old_int = signal.signal(signal.SIGINT, lambda *_: interrupted.set())
     old_term = signal.signal(signal.SIGTERM, lambda *_: interrupted.set())
     failure = None
+    kill, killed = None, None          # a scenario's graph fault (kill:) and the process it killed
     try:
         launcher.start()
         if launcher.priority_problem:
@@ -189,10 +192,20 @@ def run_scenario(args) -> int:
             t_wall0 = time.monotonic()          # the wall-clock limit counts from the simulator's start
         wall_limit = float(sc.get("wall_limit_s", 60 + 30 * duration)) if not real else float("inf")
         end_state = sc.get("end_state")
+        kill = sc.get("kill") if not real else None
+        if kill and kill["process"] not in {p.name for p in procs}:
+            failure = f"kill: no process {kill['process']!r} in this layout ({', '.join(p.name for p in procs)})"
+            raise _Abort()
         last_print = 0.0
         while True:
             sup.spin(0.05)
-            dead = launcher.dead()
+            if kill and killed is None and sup.sim_time() >= float(kill["at_s"]):
+                killed = kill["process"]              # issue 19 item 5: a graph fault in flight
+                launcher.kill(killed, getattr(signal, str(kill.get("signal", "SIGKILL"))))
+                if not args.quiet:
+                    print(f"\nsafemav: killed process {killed} at t = {sup.sim_time():.2f} s "
+                          f"({kill.get('signal', 'SIGKILL')})", flush=True)
+            dead = [d for d in launcher.dead() if d[0] != killed]
             if dead:
                 nm, code = dead[0]
                 failure = f"process {nm} exited with code {code}"
@@ -204,7 +217,8 @@ def run_scenario(args) -> int:
             t = sup.sim_time() if not real else time.monotonic() - t_wall0
             if t >= duration:
                 break
-            if end_state and sup.mission_state == end_state and sup.time_in_state() >= float(sc.get("end_hold_s", 2.0)):
+            if end_state and not killed and sup.mission_state == end_state \
+                    and sup.time_in_state() >= float(sc.get("end_hold_s", 2.0)):
                 break
             w = time.monotonic() - t_wall0
             if w > wall_limit:
@@ -226,7 +240,7 @@ def run_scenario(args) -> int:
     wall = time.monotonic() - t_wall0
     if not args.quiet:
         sys.stdout.write(("\r" if sys.stdout.isatty() else "") + sup.progress_line(duration, wall) + "\n")
-    bad_exits = {k: v for k, v in codes.items() if v not in (0,)}
+    bad_exits = {k: v for k, v in codes.items() if v not in (0,) and not (kill and k == killed)}
     completed = failure is None and not bad_exits
 
     from . import evaluate

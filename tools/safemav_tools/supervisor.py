@@ -200,6 +200,7 @@ class Supervisor:
             return None
         from mcap.reader import make_reader
 
+        from safemav.record.bag import readable
         from safemav.record.series import bag_files
         handlers = {"/odometry": self._on_odom, "/motor_health": self._on_health, "/motor_commands": self._on_motors,
                     "/nmpc/stats": lambda b: self._on_stats("nmpc", b),
@@ -210,7 +211,7 @@ class Supervisor:
             if not files:
                 return f"no recording at {self.recording}"
             for f in files:
-                with open(f, "rb") as fh:
+                with open(readable(f), "rb") as fh:     # a killed recorder's file: its recovered copy
                     for _, ch, msg in make_reader(fh).iter_messages(topics=list(handlers), log_time_order=True):
                         handlers[ch.topic](msg.data)
         except Exception as e:  # a truncated file (killed recorder) still gives what it holds

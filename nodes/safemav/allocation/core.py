@@ -121,6 +121,7 @@ class Allocator:
         self.n_calls = 0
         self.n_not_converged = 0
         self.n_time_resets = 0
+        self.n_transition_ticks = 0     # ticks with a motor changing direction (t_reverse_s)
         self._rebuild()
         self._F = np.zeros((N_PATTERNS, N_MOTORS))
         self._cost = np.zeros(N_PATTERNS)
@@ -130,6 +131,8 @@ class Allocator:
         self.reset()
         self.allocate(np.array([0.1, -0.2, 0.05, self.params.vehicle.hover_thrust_n]), 0.0)
         self.allocate(np.array([3.0, 2.0, 1.0, 60.0]), 0.001)
+        qp.solve_box_qp(self._Hs[0], self._Hinvs[0], np.zeros(N_MOTORS), self._lo[0].copy(), self._hi[0].copy(),
+                        np.zeros(N_MOTORS))       # the reversal-transition QP (_transition)
         self.n_calls = 0
         self.reset()
 
@@ -203,6 +206,30 @@ class Allocator:
         self._As, self._Hs, self._Hinvs, self._AtWs = As, Hs, Hinvs, AtWs
         self._lo, self._hi, self._allowed = lo, hi, allowed
 
+    def _transition(self, u: np.ndarray, pick: int, f: np.ndarray, t: float) -> np.ndarray:
+        """Motors changing direction (in the last ``t_reverse_s``) give no usable thrust yet: the other
+        motors of the chosen pattern make the wrench without them (its QP again with those motors pinned
+        at 0), while the reversing motors keep their command in the new direction so that the ESCs do
+        reverse. Changes ``f`` in place; returns the thrusts the wrench is made of (the reversing motors at
+        0). Without it the allocation counted on a reversing motor from the first tick, and in five-motor
+        flight the 0.1-0.2 s that a reversal takes on the simulated ESCs turned into a pitch divergence
+        (real-time showcase, issue 18)."""
+        t_rev = self.params.vehicle.propulsion.t_reverse_s
+        if t_rev <= 0.0:
+            return f
+        trans = (t - self._t_change < t_rev) & ~self._failed
+        if not trans.any():
+            return f
+        lo, hi = self._lo[pick].copy(), self._hi[pick].copy()
+        lo[trans] = hi[trans] = 0.0
+        g = -(self._AtWs[pick] @ u)
+        x = np.zeros(N_MOTORS)
+        qp.solve_box_qp(self._Hs[pick], self._Hinvs[pick], g, lo, hi, x)
+        x = np.clip(x, lo, hi)
+        f[~trans] = x[~trans]
+        self.n_transition_ticks += 1
+        return x
+
     # ------------------------------------------------------------------ the tick
     def solve_all(self, u: np.ndarray):
         """All allowed patterns for u (no hysteresis, no state change): F (64,6), cost, err.
@@ -260,7 +287,8 @@ class Allocator:
         if not conv:
             self.n_not_converged += 1
         best = int(np.argmin(cost))
-        ua = self._As[pick] @ f
+        f_model = self._transition(uu, pick, f, tt)
+        ua = self._As[pick] @ f_model
         res = AllocationResult(
             f=f, reversed=d.copy(), pattern=pattern_index(d), cost=float(cost[pick]),
             error_w=float(err[pick]), u_achieved=ua, saturated=bool(err[pick] > p.saturation_tol),

@@ -31,6 +31,10 @@ class Propulsion:
     f_max_neg: float = param(0.0, hi=0, unit="N")
     bidirectional: bool = param(True, doc="ESCs can reverse (propulsion #2)")
     t_hyst_s: float = param(0.1, lo=0, hi=5, unit="s", doc="motor inversion hysteresis")
+    t_reverse_s: float = param(0.0, lo=0, hi=1, unit="s", assumed=True,
+                               doc="how long a motor that changes direction gives no usable thrust (spin-down, "
+                                   "ESC restart, spin-up: thesis 4.5.3 'significantly slower'); the allocation "
+                                   "makes the wrench with the other motors meanwhile. 0 = reversal is instant")
     # eq 2.9 lookup: omega = a2 c^2 + a1 c + a0 at each voltage; c is the normalised command in [0, 1].
     # ASSUMED: the thesis shows the curves (Fig 2.8) but gives no numbers.
     pwm_voltages_v: tuple[float, ...] = param([13.2, 14.0, 14.8, 15.6, 16.4, 16.8], gt=0, assumed=True)

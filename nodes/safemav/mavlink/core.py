@@ -31,6 +31,7 @@ from safemav.common.vehicle import N_MOTORS, Propulsion, Vehicle
 # PX4 main modes (custom_mode bits 16..23) and AUTO sub modes (bits 24..31), px4_custom_mode.h.
 PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
                   7: "STABILIZED", 8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION"}
+PX4_SUB_AUTO_LAND = 6
 PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND",
                       8: "FOLLOW_TARGET", 9: "PRECLAND", 10: "VTOL_TAKEOFF"}
 PX4_MAIN_OFFBOARD = 6
@@ -103,6 +104,10 @@ class MavlinkParams:
                                   doc="offboard keep-alive: re-send the last fresh setpoint this often")
     max_command_age_s: float = param(0.25, gt=0, hi=2.0, unit="s",
                                      doc="a setpoint older than this is never sent; streaming stops")
+    land_on_stale: bool = param(True, doc="when streaming stops in OFFBOARD while armed (the controllers went "
+                                          "silent: a killed or stuck process), ask PX4 for AUTO.LAND at once "
+                                          "instead of holding the last setpoint until its own offboard-loss "
+                                          "timeout (COM_OF_LOSS_T) ends an open-loop stretch")
     max_future_stamp_s: float = param(0.05, lo=0, hi=1.0, unit="s",
                                       doc="setpoints stamped further in the future are rejected")
     motor_to_output: tuple[int, ...] = param([0, 1, 2, 3, 4, 5], length=6, lo=0, hi=7,

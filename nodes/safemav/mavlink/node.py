@@ -476,7 +476,13 @@ class MavlinkNode(SafemavNode):
             if tr == "stopped":
                 self._stale += 1
                 self.diag.count("streaming_stops")
-                if self.mode == "OFFBOARD":   # it matters: PX4's offboard-loss failsafe will act
+                if self.mode == "OFFBOARD" and self.armed and self.p.land_on_stale:
+                    # the controllers went silent: PX4 lands now rather than after COM_OF_LOSS_T of open loop
+                    self._command(C.MAV_CMD_DO_SET_MODE, [C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, C.PX4_MAIN_AUTO,
+                                                          C.PX4_SUB_AUTO_LAND])
+                    self._event(WARN, f"no fresh setpoint for {self.p.max_command_age_s} s: streaming stopped, "
+                                      "AUTO.LAND requested (failsafe)")
+                elif self.mode == "OFFBOARD":   # it matters: PX4's offboard-loss failsafe will act
                     self._event(WARN, f"no fresh setpoint for {self.p.max_command_age_s} s: streaming stopped, "
                                       "PX4 offboard-loss failsafe takes over")
                 else:

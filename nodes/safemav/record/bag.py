@@ -431,6 +431,33 @@ def recover(path: str | Path, output: str | Path | None = None, compression: str
     return res
 
 
+def is_complete(path: str | Path) -> bool:
+    """The file ends with an MCAP footer and the closing magic (a killed recorder's file does not)."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, io.SEEK_END)
+            n = f.tell()
+            if n < 2 * len(MAGIC) + 9:
+                return False
+            f.seek(n - len(MAGIC))
+            return f.read(len(MAGIC)) == MAGIC
+    except OSError:
+        return False
+
+
+def readable(path: str | Path) -> Path:
+    """``path`` if it is a complete MCAP file, else its recovered copy (``<stem>.recovered.mcap`` next to
+    it, made once by :func:`recover` and reused while newer than the source): everything a killed
+    recorder wrote up to its unfinished chunk, with the summary and indexes a reader needs."""
+    src = Path(path)
+    if is_complete(src):
+        return src
+    out = src.with_name(src.stem + ".recovered.mcap")
+    if not (out.exists() and out.stat().st_mtime >= src.stat().st_mtime and is_complete(out)):
+        recover(src, out)
+    return out
+
+
 def main(argv: list[str]) -> int:
     """``safemav mcap recover FILE [--out OUT] [--json]``: rebuild a truncated recording."""
     import argparse

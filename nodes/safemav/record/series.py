@@ -176,8 +176,9 @@ def load_series(path: str | Path, topics: list[str] | None = None) -> dict[str, 
     files = bag_files(path)
     if not files:
         raise ValueError(f"{path}: no .mcap files")
+    from .bag import readable
     for fpath in files:
-        with open(fpath, "rb") as f:
+        with open(readable(fpath), "rb") as f:        # a killed recorder's file: its recovered copy
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
             try:
                 reader.get_summary()

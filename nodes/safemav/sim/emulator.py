@@ -31,6 +31,7 @@ SET_ACTUATOR_CONTROL_TARGET.time_usec) and are treated as unstamped.
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import json
 import math
@@ -90,6 +91,11 @@ class EmulatorParams:
     lockstep: bool = param(True)
     realtime: bool = param(False, doc="follow the wall clock instead of lockstep")
     lockstep_timeout_s: float = param(0.05, gt=0, hi=5, unit="s", doc="wall time to wait for a setpoint")
+    lockstep_release_after: int = param(
+        3, gt=0, hi=1000, doc="consecutive lockstep timeouts after which the setpoint stream counts as gone: "
+                              "the clock runs free until a stamped setpoint arrives again (a killed onboard "
+                              "process must not hold the vehicle's clock; PX4's offboard-loss failsafe then acts "
+                              "in simulated time, as on the vehicle)")
     max_speed_factor: float = param(10.0, lo=0, hi=1000, doc="free-run speed limit x real time (0 = none)")
     sysid: int = param(1, gt=0, hi=255)
     compid: int = param(1, gt=0, hi=255)
@@ -214,6 +220,9 @@ class Px4Emulator:
         self._new_setpoint = False
         self._t_tick_end = plant.t        # sim time at the end of the last tick (lockstep stamp gate)
         self._stamped_stream = False      # a peer streams setpoints stamped on the sim clock
+        self._lockstep_misses = 0         # consecutive lockstep timeouts (lockstep_release_after)
+        self._link_delay = None           # set_link_delay: per-setpoint delay sampler [s]
+        self._delayed: collections.deque = collections.deque()   # (sim time due, setpoint)
         self._rt_ref: tuple[float, float] | None = None   # (wall, sim) origin while following the wall clock
         self._cmd = np.zeros(6)
         self._steps_per_tick = int(round(self.p.tick_s / self.p.plant_dt_s))
@@ -331,8 +340,8 @@ class Px4Emulator:
             self.poll()
             # lockstep while armed in OFFBOARD, and from the first stamped setpoint on (a graph that
             # streams commands computed from this tick's data is kept in step before arming too)
-            gated = self.p.lockstep and not self.p.realtime and (
-                self._stamped_stream or (self.fcu.armed and self.fcu.main_mode == MAIN_OFFBOARD))
+            gated = self.p.lockstep and not self.p.realtime and self._lockstep_misses < self.p.lockstep_release_after \
+                and (self._stamped_stream or (self.fcu.armed and self.fcu.main_mode == MAIN_OFFBOARD))
             if gated != gated_prev:
                 wall0, sim0 = time.monotonic(), self.plant.t
                 gated_prev = gated
@@ -345,6 +354,9 @@ class Px4Emulator:
                         rem = deadline - time.monotonic()
                         if rem <= 0:
                             self.stats["lockstep_timeouts"] += 1
+                            self._lockstep_misses += 1
+                            if self._lockstep_misses >= self.p.lockstep_release_after:
+                                self._release_lockstep()
                             break
                         self.poll(timeout=rem)
                         self._heartbeat_wall()
@@ -389,13 +401,9 @@ class Px4Emulator:
         self._flush_events()
         mocap_new = []
         for _ in range(self._steps_per_tick):
+            while self._delayed and self._delayed[0][0] <= P.t + 1e-9:
+                fcu.on_setpoint(self._delayed.popleft()[1])
             if self._step_i % self.p.rate_loop_divisor == 0:
-                if self._rt_ref is not None:
-                    # real time: what arrived since the last sample is the flight controller's input at
-                    # this rate-loop step, as PX4's link thread hands it over; a sim running slightly
-                    # behind the wall clock does not wait in _pace and would otherwise take it only at
-                    # the next tick (up to 10 ms late: the 13 ms p99 of a setpoint's age at the mixer)
-                    self.poll()
                 st = P.state
                 self._cmd = fcu.update(P.t, dt * self.p.rate_loop_divisor, st)
             P.step(dt, self._cmd)
@@ -422,6 +430,17 @@ class Px4Emulator:
                 if self.stats["on_tick_errors"] == 1:
                     self.statustext(mavlink.MAV_SEVERITY_WARNING, f"sim hook error: {type(e).__name__}")
         return info
+
+    def set_link_delay(self, sampler) -> None:
+        """Lockstep: each MAVLink setpoint reaches the flight controller ``sampler()`` s (sim time) after it
+        arrived, in order, as over a real link with its jitter (sim.lockstep_link_delay_p99_s); None: at once."""
+        self._link_delay = sampler
+        self._delayed.clear()
+
+    def _release_lockstep(self) -> None:
+        self.stats["lockstep_releases"] = self.stats.get("lockstep_releases", 0) + 1
+        self.statustext(mavlink.MAV_SEVERITY_WARNING,
+                        f"lockstep: no setpoint for {self._lockstep_misses} ticks, clock runs free")
 
     def _pace(self, t: float) -> None:
         """Real time: wait (serving the link) until the wall clock reaches sim time t."""
@@ -697,6 +716,9 @@ class Px4Emulator:
             self.stats["foreign_stamps"] = self.stats.get("foreign_stamps", 0) + 1
         if stamp > 0.0:
             self._stamped_stream = True
+            if self._lockstep_misses >= self.p.lockstep_release_after:
+                self.statustext(mavlink.MAV_SEVERITY_NOTICE, "lockstep: setpoints again, back in step")
+            self._lockstep_misses = 0
             trace.record("emulator/setpoint_received", int(round(stamp * 1e6)) * 1000)
         if stamp <= 0.0 or stamp >= self._t_tick_end - 1.5e-3:
             self._new_setpoint = True
@@ -718,7 +740,12 @@ class Px4Emulator:
                 self.stats["rejected"] += 1
                 return
             self.stats["setpoints"] += 1
-            self.fcu.on_setpoint(sp)
+            if self._link_delay is not None:     # lockstep with a real-time-like link: it arrives later
+                due = max(t + self._link_delay(), self._delayed[-1][0] if self._delayed else t)   # in order
+                sp.t = due
+                self._delayed.append((due, sp))
+            else:
+                self.fcu.on_setpoint(sp)
             # lockstep: the MAVLink node stamps setpoints with the time of the state they were computed
             # from (time_usec / time_boot_ms on the sim clock)
             us = (m.time_usec if mid == mavlink.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET

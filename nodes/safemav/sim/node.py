@@ -27,7 +27,7 @@ from safemav.common import topics as T
 from safemav.common import trace
 from safemav.common.params import param, section
 from safemav.common.rosconv import fill_odometry
-from safemav.common.rosnode import QOS_STREAM, SafemavNode, WARN, run_node, s_to_stamp
+from safemav.common.rosnode import OK, QOS_STREAM, SafemavNode, WARN, run_node, s_to_stamp
 
 from .arm import SimArm, SimArmParams
 from .core import Plant
@@ -48,6 +48,21 @@ class FaultSchedule:
 class MocapDropout:
     at_s: float = param(0.0, lo=0, unit="s", doc="sim time the motion-capture stream stops")
     duration_s: float = param(0.0, lo=0, hi=3600, unit="s", doc="how long no pose is delivered (0 = never)")
+
+
+_LINK_DELAY_FLOOR_S = 0.001      # a setpoint's way is never shorter: UDP + parsing + the mixer's cycle
+
+
+def link_delay_sampler(median_s: float, p99_s: float, seed: int = 0):
+    """Per-setpoint link delays [s]: floor + log-normal, with the given median and 99th percentile."""
+    import math as _m
+    rng = np.random.default_rng([seed, 0x11D])
+    floor = min(_LINK_DELAY_FLOOR_S, 0.5 * median_s)
+    a, b = median_s - floor, p99_s - floor
+    if not 0 < a < b:
+        raise ValueError("link delay: need 0 < median < p99")
+    mu, sigma = _m.log(a), _m.log(b / a) / 2.3263478740408408      # z(0.99)
+    return lambda: floor + float(rng.lognormal(mu, sigma))
 
 
 @dataclass(frozen=True)
@@ -73,6 +88,12 @@ class SimNodeParams(SimConfig):
                                          doc="lockstep only: the command latency a real-time run has and lockstep "
                                              "would not (onboard computer to flight controller, its output stage), "
                                              "added to the plant's motors.command_delay_s at the mixer output")
+    lockstep_link_delay_p99_s: float = param(
+        0.0, lo=0, hi=0.1, unit="s", assumed=True,
+        doc="lockstep only, > lockstep_link_delay_s: the link delay varies per setpoint as a real-time run's "
+            "does, a shifted log-normal with median lockstep_link_delay_s and this 99th percentile (seeded); "
+            "measured in real time here: median 3 ms, p99 13 ms, max 18-20 ms from the IMU sample to the "
+            "setpoint at the flight controller. 0 = the fixed delay")
     lockstep_pose_echo: bool = param(False, doc="lockstep: every tick after a pose waits for the estimator's echo of it "
                                                 "(/sim/lockstep/pose; estimation.lockstep_echo), and the clock starts "
                                                 "once that estimator is discovered (the scenario runner sets both)")
@@ -92,7 +113,10 @@ class SimNode(SafemavNode):
         p = self.p
         import dataclasses
         plant_p = p.plant
-        if p.lockstep and not p.realtime and p.lockstep_link_delay_s > 0:
+        # the varying delay is drawn per MAVLink setpoint (the DDS face keeps the fixed one at the mixer output)
+        jitter = (p.lockstep and not p.realtime and p.link == "mavlink"
+                  and p.lockstep_link_delay_p99_s > p.lockstep_link_delay_s > 0)
+        if p.lockstep and not p.realtime and p.lockstep_link_delay_s > 0 and not jitter:
             mo = plant_p.motors
             plant_p = dataclasses.replace(plant_p, motors=dataclasses.replace(
                 mo, command_delay_s=mo.command_delay_s + p.lockstep_link_delay_s))
@@ -114,6 +138,7 @@ class SimNode(SafemavNode):
         self._closing = False
         self._arm_cmd_t = -math.inf         # newest arm command stamp (state time it was computed from) [s]
         self._echo_t = -math.inf            # newest pose stamp the estimator echoed (lockstep) [s]
+        self._echo_misses = 0               # consecutive pose-echo timeouts (emulator.lockstep_release_after)
         self._echo_sub = self.create_subscription(Header, T.SIM_LOCKSTEP_POSE, self._on_pose_echo, QOS_STREAM)
         self._odom = Odometry()
         self._odom.header.frame_id = T.WORLD_FRAME
@@ -128,6 +153,11 @@ class SimNode(SafemavNode):
         else:
             self.emu = Px4Emulator(self.plant, ep, udp=(p.mavlink_host, p.mavlink_port),
                                    bind=("127.0.0.1", p.bind_port), on_tick=self._on_tick)
+        if jitter:
+            self.emu.set_link_delay(link_delay_sampler(p.lockstep_link_delay_s, p.lockstep_link_delay_p99_s,
+                                                       seed=p.seed))
+            self.diag.set("lockstep_link_delay", f"median {p.lockstep_link_delay_s * 1e3:g} ms, "
+                                                 f"p99 {p.lockstep_link_delay_p99_s * 1e3:g} ms (log-normal)")
         if p.fault.motor > 0:
             self.emu.inject_fault(p.fault.motor - 1, p.fault.efficiency, p.fault.at_s)
             self.diag.set("scheduled_fault", f"motor {p.fault.motor} -> {p.fault.efficiency} at {p.fault.at_s} s")
@@ -203,9 +233,14 @@ class SimNode(SafemavNode):
             self.diag.set("lockstep_timeouts", self.emu.stats.get("lockstep_timeouts", 0))
             self.diag.set("stale_setpoints", self.emu.stats.get("stale_setpoints", 0))
             self.diag.set("setpoints", self.emu.stats.get("setpoints", 0))
-        if info.mode != self._last_mode:
-            self._last_mode = info.mode
+        if (info.mode, info.armed) != self._last_mode:
+            first = self._last_mode is None
+            self._last_mode = (info.mode, info.armed)
             self.diag.set("fcu_mode", info.mode)
+            if not first:       # the flight controller's view on /diagnostics (what a killed link cannot report)
+                fs = self.emu.fcu.failsafe and info.mode.endswith("LAND")
+                self.diag.event(WARN if fs else OK, f"flight controller: {'armed' if info.armed else 'disarmed'}, "
+                                                    f"{info.mode}" + (" (failsafe: offboard lost)" if fs else ""))
         if info.truth.crashed:
             self.diag.status(2, "vehicle crashed")
 
@@ -238,10 +273,22 @@ class SimNode(SafemavNode):
         if not self.p.lockstep_pose_echo:
             return
         t_pose = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        gone = self._echo_misses >= self.p.emulator.lockstep_release_after
         with self._echo_cv:
+            # an estimator that stopped echoing (killed) does not hold the clock: after lockstep_release_after
+            # timeouts in a row the tick only looks whether an echo came back
             if not self._echo_cv.wait_for(lambda: self._echo_t >= t_pose - 1e-6 or self._closing,
-                                          timeout=self.p.emulator.lockstep_timeout_s):
-                self.diag.count("pose_echo_timeouts")
+                                          timeout=0.0 if gone else self.p.emulator.lockstep_timeout_s):
+                if not gone:
+                    self.diag.count("pose_echo_timeouts")
+                    self._echo_misses += 1
+                    if self._echo_misses >= self.p.emulator.lockstep_release_after:
+                        self.diag.event(WARN, f"lockstep: no pose echo for {self._echo_misses} ticks, "
+                                              "the clock no longer waits for the estimator")
+            elif self._echo_misses:
+                if gone:
+                    self.diag.event(OK, "lockstep: the estimator echoes poses again")
+                self._echo_misses = 0
 
     def _on_pose_echo(self, h) -> None:
         t = h.stamp.sec + 1e-9 * h.stamp.nanosec
