@@ -23,7 +23,7 @@
         # t_reverse_s > 0 makes the allocation count a reversing motor out for that long. Off: with 0.3 s the
         # showcase was the same (lockstep, 6 seeds with the real-time link delay: RMSE 0.048-0.060 against
         # 0.039-0.058 m, altitude loss 0.12-0.21 against 0.11-0.21 m; real time 3 of 4 recovered either way)
-        t_reverse_s: 0.0
+        t_reverse_s: 0.0                   # ASSUMED (off)
         # ASSUMED: eq 2.9 curves; Fig 2.8 shows them without numbers. 4S range, omega(c=1) ~ 60 rad/s per V
         pwm_voltages_v: [13.2, 14.0, 14.8, 15.6, 16.4, 16.8]
         pwm_a2: [-198.0, -210.0, -222.0, -234.0, -246.0, -252.0]

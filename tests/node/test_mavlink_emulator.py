@@ -256,7 +256,9 @@ def test_lockstep_each_fresh_setpoint_advances_exactly_one_tick(emu_rig, ros):
     # keep-alive cannot repeat (a setpoint is stale before the next keep-alive tick): only fresh
     # setpoints reach the emulator, and in lockstep each one advances the plant by one control tick
     rig = emu_rig(EmulatorParams(lockstep=True, realtime=False, lockstep_timeout_s=3.0, max_speed_factor=1.0),
-                  {"output_mode": "motors", "stream_rate_hz": 20.0, "max_command_age_s": 0.04})
+                  # land_on_stale off: the stream stops on purpose here, the vehicle is to stay in OFFBOARD
+                  {"output_mode": "motors", "stream_rate_hz": 20.0, "max_command_age_s": 0.04,
+                   "land_on_stale": False})
     rig.stream(lambda: rig.motors([0.5] * 6), rate_hz=50.0)
     ros.spin_for(0.3)
     assert rig.call_arm(True).success

@@ -215,7 +215,7 @@ def test_sys_status_used_when_no_battery_status(rig, ros):
 # ------------------------------------------------------------------------------------------ arming
 
 def test_arm_enters_offboard_then_controllers_stop_and_px4_failsafe_takes_over(rig, ros):
-    node, peer = rig.start()
+    node, peer = rig.start({"land_on_stale": False})      # PX4's own failsafe (the link's request: below)
     rig.stream_attitude()
     ros.spin_for(0.2)
     res = rig.call(rig.arm_client, Arm.Request(arm=True))
@@ -234,6 +234,19 @@ def test_arm_enters_offboard_then_controllers_stop_and_px4_failsafe_takes_over(r
     assert ros.spin_until(lambda: any("FCU: Offboard lost" in t for t in rig.diag_texts()), 15)
     res = rig.call(rig.arm_client, Arm.Request(arm=False))
     assert res.success and not peer.state.armed
+
+
+def test_controllers_that_stop_make_the_link_ask_px4_to_land(rig, ros):
+    """land_on_stale (default): when the setpoints stop in OFFBOARD while armed, the node asks for AUTO.LAND
+    at once instead of holding the last setpoint until PX4's COM_OF_LOSS_T (graph faults, issue 19)."""
+    node, peer = rig.start()
+    rig.stream_attitude()
+    ros.spin_for(0.2)
+    assert rig.call(rig.arm_client, Arm.Request(arm=True)).success and peer.mode == "OFFBOARD"
+    rig.stop_stream()
+    assert ros.spin_until(lambda: peer.mode == "AUTO.LAND", 15), peer.mode
+    assert ros.spin_until(lambda: any("AUTO.LAND requested" in t for t in rig.diag_texts()), 15)
+    assert not any("FCU: Offboard lost" in t for t in rig.diag_texts())   # before PX4's own timeout
 
 
 def test_offboard_refused_without_setpoint_stream(rig, ros):
