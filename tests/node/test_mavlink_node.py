@@ -477,7 +477,9 @@ def test_arm_and_offboard_on_a_multithreaded_executor(ros):
 
     from rclpy.executors import MultiThreadedExecutor
     port = free_port()
-    node = MavlinkNode(overrides={"url": f"udpin:127.0.0.1:{port}", "command_timeout_s": 0.3}, context=ros.context)
+    # land_on_stale off: this is about the services; a probe's stream that stalls under load must not land it
+    node = MavlinkNode(overrides={"url": f"udpin:127.0.0.1:{port}", "command_timeout_s": 0.3, "land_on_stale": False},
+                       context=ros.context)
     probe = __import__("rclpy").create_node("mt_probe", context=ros.context)
     ex = MultiThreadedExecutor(num_threads=3, context=ros.context)
     ex.add_node(node)

@@ -211,9 +211,10 @@ class Allocator:
         motors of the chosen pattern make the wrench without them (its QP again with those motors pinned
         at 0), while the reversing motors keep their command in the new direction so that the ESCs do
         reverse. Changes ``f`` in place; returns the thrusts the wrench is made of (the reversing motors at
-        0). Without it the allocation counted on a reversing motor from the first tick, and in five-motor
-        flight the 0.1-0.2 s that a reversal takes on the simulated ESCs turned into a pitch divergence
-        (real-time showcase, issue 18)."""
+        0). Without it the allocation counts on a reversing motor from the first tick, although a reversal
+        from speed takes 0.25-0.4 s on the simulated ESCs. Added against the five-motor flips of real-time
+        showcases (a pitch oscillation with the opposite motor reversing); it measured neutral there and in
+        lockstep, so ``hex_bidir.yaml`` leaves it off (t_reverse_s = 0)."""
         t_rev = self.params.vehicle.propulsion.t_reverse_s
         if t_rev <= 0.0:
             return f

@@ -714,11 +714,11 @@ class Px4Emulator:
         if stamp > 0.0 and abs(stamp - self._t_tick_end) > self.p.sim_stamp_window_s:
             stamp = 0.0     # the peer's own clock (MAVSDK: host steady clock), not the sim's: unstamped
             self.stats["foreign_stamps"] = self.stats.get("foreign_stamps", 0) + 1
+        if self._lockstep_misses >= self.p.lockstep_release_after:
+            self.statustext(mavlink.MAV_SEVERITY_NOTICE, "lockstep: setpoints again, back in step")
+        self._lockstep_misses = 0
         if stamp > 0.0:
             self._stamped_stream = True
-            if self._lockstep_misses >= self.p.lockstep_release_after:
-                self.statustext(mavlink.MAV_SEVERITY_NOTICE, "lockstep: setpoints again, back in step")
-            self._lockstep_misses = 0
             trace.record("emulator/setpoint_received", int(round(stamp * 1e6)) * 1000)
         if stamp <= 0.0 or stamp >= self._t_tick_end - 1.5e-3:
             self._new_setpoint = True

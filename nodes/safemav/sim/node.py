@@ -139,6 +139,7 @@ class SimNode(SafemavNode):
         self._arm_cmd_t = -math.inf         # newest arm command stamp (state time it was computed from) [s]
         self._echo_t = -math.inf            # newest pose stamp the estimator echoed (lockstep) [s]
         self._echo_misses = 0               # consecutive pose-echo timeouts (emulator.lockstep_release_after)
+        self._echo_t_released = -math.inf   # the newest echo when the clock stopped waiting for them
         self._echo_sub = self.create_subscription(Header, T.SIM_LOCKSTEP_POSE, self._on_pose_echo, QOS_STREAM)
         self._odom = Odometry()
         self._odom.header.frame_id = T.WORLD_FRAME
@@ -274,6 +275,9 @@ class SimNode(SafemavNode):
             return
         t_pose = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
         gone = self._echo_misses >= self.p.emulator.lockstep_release_after
+        if gone and self._echo_t > self._echo_t_released:      # it echoes again (late): wait for it again
+            self.diag.event(OK, "lockstep: the estimator echoes poses again")
+            self._echo_misses, gone = 0, False
         with self._echo_cv:
             # an estimator that stopped echoing (killed) does not hold the clock: after lockstep_release_after
             # timeouts in a row the tick only looks whether an echo came back
@@ -283,11 +287,10 @@ class SimNode(SafemavNode):
                     self.diag.count("pose_echo_timeouts")
                     self._echo_misses += 1
                     if self._echo_misses >= self.p.emulator.lockstep_release_after:
+                        self._echo_t_released = self._echo_t
                         self.diag.event(WARN, f"lockstep: no pose echo for {self._echo_misses} ticks, "
                                               "the clock no longer waits for the estimator")
             elif self._echo_misses:
-                if gone:
-                    self.diag.event(OK, "lockstep: the estimator echoes poses again")
                 self._echo_misses = 0
 
     def _on_pose_echo(self, h) -> None:
