@@ -1,7 +1,8 @@
-description: graph fault (issue 19 item 5) — in the split layout (every node group its own process) the estimation process (estimator + fault monitor) killed while hovering; the NMPC stops commanding on stale odometry, the MAVLink node stops streaming and PX4's failsafe lands; the recorder keeps recording
+description: graph fault (issue 19 item 5) — in the split layout (every node group its own process) the estimation process (estimator + fault monitor) killed while hovering; the NMPC stops commanding on stale odometry, the MAVLink node stops streaming and, with land_on_stale, asks PX4 for AUTO.LAND at once; the recorder keeps recording
 graph: sim_nmpc
 layout: split
 params: [missions/hover.yaml]
+set: ["mavlink.land_on_stale=true"]    # the link asks PX4 to land when its controllers go silent (off by default)
 kill: {process: estimation, at_s: 12.0, signal: SIGKILL}
 duration_s: 24
 evaluate: generic

@@ -215,7 +215,7 @@ def test_sys_status_used_when_no_battery_status(rig, ros):
 # ------------------------------------------------------------------------------------------ arming
 
 def test_arm_enters_offboard_then_controllers_stop_and_px4_failsafe_takes_over(rig, ros):
-    node, peer = rig.start({"land_on_stale": False})      # PX4's own failsafe (the link's request: below)
+    node, peer = rig.start()                              # PX4's own failsafe (land_on_stale: below)
     rig.stream_attitude()
     ros.spin_for(0.2)
     res = rig.call(rig.arm_client, Arm.Request(arm=True))
@@ -237,9 +237,9 @@ def test_arm_enters_offboard_then_controllers_stop_and_px4_failsafe_takes_over(r
 
 
 def test_controllers_that_stop_make_the_link_ask_px4_to_land(rig, ros):
-    """land_on_stale (default): when the setpoints stop in OFFBOARD while armed, the node asks for AUTO.LAND
-    at once instead of holding the last setpoint until PX4's COM_OF_LOSS_T (graph faults, issue 19)."""
-    node, peer = rig.start()
+    """land_on_stale: when the setpoints stop in OFFBOARD while armed, the node asks for AUTO.LAND at once
+    instead of holding the last setpoint until PX4's COM_OF_LOSS_T (graph faults, issue 19)."""
+    node, peer = rig.start({"land_on_stale": True})
     rig.stream_attitude()
     ros.spin_for(0.2)
     assert rig.call(rig.arm_client, Arm.Request(arm=True)).success and peer.mode == "OFFBOARD"

@@ -5,7 +5,7 @@ defined outcome, the flight controller's landing, never in a vehicle flying on s
   any more, its offboard-loss failsafe (COM_OF_LOSS_T) lands and disarms; the recording keeps everything
   up to the recorder's unfinished chunk, and the evaluation reads its recovered copy;
 - the estimation process alone (split layout): the controllers stop on stale odometry, the MAVLink node
-  stops streaming and asks PX4 for AUTO.LAND at once (``mavlink.land_on_stale``).
+  stops streaming and asks PX4 for AUTO.LAND at once (``mavlink.land_on_stale``, set by the scenario).
 
 Lockstep: the simulator stops waiting for a peer that stopped answering
 (``sim.emulator.lockstep_release_after``), so the landing runs in simulated time as on the vehicle.

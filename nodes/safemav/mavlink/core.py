@@ -104,10 +104,13 @@ class MavlinkParams:
                                   doc="offboard keep-alive: re-send the last fresh setpoint this often")
     max_command_age_s: float = param(0.25, gt=0, hi=2.0, unit="s",
                                      doc="a setpoint older than this is never sent; streaming stops")
-    land_on_stale: bool = param(True, doc="when streaming stops in OFFBOARD while armed (the controllers went "
-                                          "silent: a killed or stuck process), ask PX4 for AUTO.LAND at once "
-                                          "instead of holding the last setpoint until its own offboard-loss "
-                                          "timeout (COM_OF_LOSS_T) ends an open-loop stretch")
+    land_on_stale: bool = param(False, doc="when streaming stops in OFFBOARD while armed (the controllers went "
+                                           "silent: a killed or stuck process), ask PX4 for AUTO.LAND at once "
+                                           "instead of holding the last setpoint until its own offboard-loss "
+                                           "timeout (COM_OF_LOSS_T) ends an open-loop stretch. Off by default: "
+                                           "beside a busy process a real-time take-off stalled for 0.25 s and "
+                                           "was landed (and crashed) where PX4's own timeout would have let it "
+                                           "fly on")
     max_future_stamp_s: float = param(0.05, lo=0, hi=1.0, unit="s",
                                       doc="setpoints stamped further in the future are rejected")
     motor_to_output: tuple[int, ...] = param([0, 1, 2, 3, 4, 5], length=6, lo=0, hi=7,
