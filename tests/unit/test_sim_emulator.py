@@ -211,15 +211,20 @@ def test_px4_offboard_rules_and_failsafe(link):
     assert emu.plant.state.on_ground and not emu.plant.state.crashed
 
 
+def _arm_in_offboard(client):
+    """OFFBOARD, then arm, both ACCEPTED, and wait for the armed heartbeat (a setpoint stream must run)."""
+    assert client.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MAIN_OFFBOARD, 0).result == 0
+    assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
+    client.wait("HEARTBEAT", lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
 def test_lockstep_advances_one_tick_per_setpoint(link):
     client, emu, ticks = link
     emu.p = dataclasses.replace(emu.p, lockstep_timeout_s=0.3)   # slower than the 25 ms stream period
     client.wait("HEARTBEAT")
     with Streamer(client, 40.0, thrust=0.0):
         time.sleep(0.3)
-        assert client.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MAIN_OFFBOARD, 0).result == 0
-        assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
-        client.wait("HEARTBEAT", lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        _arm_in_offboard(client)
         time.sleep(0.2)
         n0, k0, to0 = emu.stats["setpoints"], emu.stats["ticks"], emu.stats["lockstep_timeouts"]
         time.sleep(1.5)
@@ -571,9 +576,7 @@ def test_lockstep_lets_go_of_a_peer_that_stopped_so_the_failsafe_runs_in_sim_tim
     client.wait("HEARTBEAT")
     with Streamer(client, 40.0, thrust=0.5):
         time.sleep(0.3)
-        assert client.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MAIN_OFFBOARD, 0).result == 0
-        assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
-        client.wait("HEARTBEAT", lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        _arm_in_offboard(client)
         time.sleep(0.3)
     k0, to0 = emu.stats["ticks"], emu.stats["lockstep_timeouts"]
     t0 = time.monotonic()
