@@ -64,6 +64,16 @@ class RosHarness:
             self.executor.spin_once(timeout_sec=0.01)
         return bool(cond())
 
+    def call(self, client, request, timeout: float = 10.0, service_timeout: float = 5.0):
+        """Call a service while spinning, so that the test's own timers (a setpoint stream) keep running.
+
+        ``Client.wait_for_service`` blocks without spinning: under load, discovery can take longer than a
+        stream's freshness window and the stream would stop while the test waits."""
+        assert self.spin_until(client.service_is_ready, service_timeout), f"{client.srv_name} not available"
+        fut = client.call_async(request)
+        assert self.spin_until(fut.done, timeout), f"{client.srv_name}: no response in {timeout} s"
+        return fut.result()
+
     def shutdown(self) -> None:
         for n in self.nodes:
             close = getattr(n, "close", None)

@@ -78,10 +78,7 @@ class EmuRig:
         self.probe.destroy_timer(self.timer)
 
     def call_arm(self, arm=True):
-        assert self.arm.wait_for_service(timeout_sec=5)
-        fut = self.arm.call_async(Arm.Request(arm=arm))
-        assert self.ros.spin_until(fut.done, 10)
-        return fut.result()
+        return self.ros.call(self.arm, Arm.Request(arm=arm), 10)
 
 
 @pytest.fixture

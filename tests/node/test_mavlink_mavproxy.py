@@ -86,10 +86,8 @@ def test_imu_arm_and_attitude_setpoints_through_mavproxy(ros, mavproxy):
         probe.create_timer(0.02, send)
         assert ros.spin_until(lambda: len(peer.snapshot("attitude_targets")) > 5, 10)
         cli = probe.create_client(Arm, topics.SRV_ARM)
-        assert cli.wait_for_service(timeout_sec=5)
-        fut = cli.call_async(Arm.Request(arm=True))
-        assert ros.spin_until(fut.done, 15)
-        assert fut.result().success, fut.result().message
+        res = ros.call(cli, Arm.Request(arm=True), 15)
+        assert res.success, res.message
         assert peer.state.armed and peer.mode == "OFFBOARD"
         t = peer.snapshot("attitude_targets")[-1].msg
         assert np.allclose(t.q, C.px4_q_from_enu_flu(q_wb), atol=1e-6)

@@ -86,10 +86,7 @@ class Rig:
         self.stream_timer = None
 
     def call(self, client, req, timeout=10.0):
-        assert client.wait_for_service(timeout_sec=5.0)
-        fut = client.call_async(req)
-        assert self.ros.spin_until(fut.done, timeout)
-        return fut.result()
+        return self.ros.call(client, req, timeout)
 
     def diag_texts(self):
         return [s.message for m in self.diag for s in m.status]

@@ -89,10 +89,7 @@ class DdsRig:
         self.probe.destroy_timer(self.timer)
 
     def call(self, client, req, timeout=10):
-        assert client.wait_for_service(timeout_sec=5)
-        fut = client.call_async(req)
-        assert self.ros.spin_until(fut.done, timeout)
-        return fut.result()
+        return self.ros.call(client, req, timeout)
 
     def call_arm(self, arm=True, force=False):
         return self.call(self.arm, Arm.Request(arm=arm, force=force))

@@ -128,10 +128,7 @@ class Rig:
             self.pub_mot.publish(self.motor_msg(self.thrust))
 
     def call(self, req, timeout=10.0):
-        assert self.arm.wait_for_service(timeout_sec=5.0)
-        fut = self.arm.call_async(req)
-        assert self.ros.spin_until(fut.done, timeout)
-        return fut.result()
+        return self.ros.call(self.arm, req, timeout)
 
 
 def test_sensors_battery_and_state_over_dds(ros):

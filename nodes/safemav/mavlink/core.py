@@ -136,6 +136,12 @@ class MavlinkParams:
     command_timeout_s: float = param(0.5, gt=0, hi=10, unit="s", doc="wait for COMMAND_ACK per attempt")
     command_retries: int = param(3, lo=0, hi=20, doc="re-sends of a COMMAND_LONG without ACK")
     offboard_on_arm: bool = param(True, doc="an arm request first switches PX4 to OFFBOARD")
+    offboard_settle_s: float = param(0.1, lo=0, hi=2, unit="s",
+                                     doc="with offboard_on_arm: after PX4 reports OFFBOARD, it must stay there "
+                                         "this long (graph clock) before the arm command goes out. PX4 can "
+                                         "accept OFFBOARD and fall back to hold at once when the setpoints "
+                                         "stop reaching it; the heartbeat that says so may still be queued "
+                                         "behind the one that reported OFFBOARD")
     imu_frame_id: str = param("imu")
     imu_fast_path: bool = param(True, doc="with imu_batch_hz = 0: publish /imu and /fcu/attitude from the "
                                           "receive thread (lowest latency); false: from the node thread")

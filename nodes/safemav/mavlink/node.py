@@ -560,8 +560,9 @@ class MavlinkNode(SafemavNode):
     async def _set_mode(self, main: int, sub: int = 0):
         return await self._command(C.MAV_CMD_DO_SET_MODE, [C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub])
 
-    def _wait_mode(self, name: str, timeout_s: float) -> Future:
-        """A future that becomes True when an FCU heartbeat reports mode ``name`` (False on timeout)."""
+    def _wait_mode(self, name: str | None, timeout_s: float) -> Future:
+        """A future that becomes True when an FCU heartbeat reports mode ``name`` (False on timeout;
+        ``name=None``: a pause of ``timeout_s`` on the graph clock)."""
         fut = Future()
         with self._cmd_lock:
             if self.mode == name:
@@ -586,10 +587,12 @@ class MavlinkNode(SafemavNode):
     async def _srv_arm(self, req, resp):
         try:
             if req.arm and self.p.offboard_on_arm:
-                ok, text = await self._enter_offboard()
+                ok, entered = await self._enter_offboard()
                 if not ok:
-                    resp.success, resp.message = False, f"OFFBOARD: {text}"
+                    resp.success, resp.message = False, f"OFFBOARD: {entered}"
                     return resp
+                if self.p.offboard_settle_s > 0 and not entered.startswith("already"):
+                    await self._wait_mode(None, self.p.offboard_settle_s)   # a pause: no mode is called None
                 if self.mode != "OFFBOARD":     # PX4 left OFFBOARD again (setpoint stream broke)
                     resp.success, resp.message = False, f"not arming: FCU left OFFBOARD for {self.mode}"
                     return resp
