@@ -9,6 +9,7 @@ compose:
 local_topics: [/imu, /odometry, /attitude_setpoint, /reference, /mpc/stats, /fcu/attitude]
 processes:
   - name: sim
+    nice_offset: 10        # below the flight graph: on the vehicle the plant and PX4 take no onboard CPU (issue 18)
     nodes:
       - {name: sim, class: "safemav.sim.node:SimNode", params: [sim/default.yaml]}
   - name: link

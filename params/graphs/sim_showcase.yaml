@@ -10,6 +10,7 @@ compose:
 local_topics: [/imu, /odometry, /motor_health, /control/wrench, /motor_commands, /reference, /nmpc/stats, /allocation/stats, /fcu/attitude]
 processes:
   - name: sim
+    nice_offset: 10        # below the flight graph: on the vehicle the plant and PX4 take no onboard CPU (issue 18)
     nodes:
       - {name: sim, class: "safemav.sim.node:SimNode", params: [sim/default.yaml]}
   - name: link

@@ -4,6 +4,7 @@ it only for a subscriber elsewhere, other threads' publishes run in their thread
 process's callback lock (or, mode "queue", arrive on the executor thread),
 /reference crosses as arrays, and one /clock subscription drives every composed node's clock."""
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -119,7 +120,7 @@ def test_publishes_from_another_thread_run_there_in_order_never_beside_an_execut
 
 
 def test_queue_mode_hands_other_threads_publishes_to_the_executor_thread(ros):
-    bus = localbus.LocalBus([TOPIC], mode="queue", drain_batch=2)
+    bus = localbus.LocalBus([TOPIC], mode="queue", drain_batch=2, drain_budget_s=0.0)
     localbus.install(bus)
     try:
         pub = ros.add(Pub(context=ros.context))
@@ -144,6 +145,39 @@ def test_queue_mode_hands_other_threads_publishes_to_the_executor_thread(ros):
     assert set(sub.threads) == {threading.get_ident()}
     with pytest.raises(ValueError, match="inline or queue"):
         localbus.LocalBus([TOPIC], mode="threads")
+
+
+def test_a_drain_goes_on_past_drain_batch_while_its_time_budget_lasts_and_measures_the_wait():
+    """Issue 18: four messages a turn let a real-time backlog grow (each turn waits behind the executor's
+    other events); a drain now also goes on while it has taken less than drain_budget_s, and reports how
+    long the queued messages waited."""
+    bus = localbus.LocalBus([TOPIC], mode="queue", drain_batch=2, drain_budget_s=0.02)
+    got = []
+
+    def slow(m):                                        # a 2 ms subscriber
+        got.append(m.header.stamp.sec)
+        time.sleep(0.002)
+    bus.subscribe(TOPIC, slow, "slow")
+    bus.attach(lambda: None)                            # this thread is the executor's: drains by hand
+
+    def burst():
+        for i in range(50):
+            m = Imu()
+            m.header.stamp = Time(sec=i)
+            bus.deliver(TOPIC, m)
+    th = threading.Thread(target=burst)
+    th.start()
+    th.join()
+    time.sleep(0.03)                                    # the backlog waits 30 ms
+    bus.drain()
+    assert 2 < len(got) < 50, len(got)                  # past drain_batch, not the whole backlog
+    assert got == list(range(len(got)))
+    assert bus.age_max_s >= 0.03 and bus.late == len(got)
+    while len(got) < 50:
+        bus.drain()
+    assert got == list(range(50))
+    with pytest.raises(ValueError, match="drain_budget_s"):
+        localbus.LocalBus([TOPIC], drain_budget_s=-1.0)
 
 
 def test_reference_crosses_as_arrays_and_as_the_bytes_of_the_message(ros, composed):

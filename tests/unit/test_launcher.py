@@ -146,7 +146,7 @@ def test_a_reserved_domain_is_not_taken_by_another_process():
 def test_graph_processes_get_the_graph_priority_or_the_launcher_says_why(tmp_path, monkeypatch):
     import os
     import subprocess
-    from safemav_tools.launch import GRAPH_NICE, LaunchError, Launcher, graph_nice
+    from safemav_tools.launch import GRAPH_NICE, LaunchError, Launcher, ProcessSpec, graph_nice
     assert graph_nice() == GRAPH_NICE or "SAFEMAV_NICE" in os.environ
     monkeypatch.setenv("SAFEMAV_NICE", "-5")
     assert graph_nice() == -5
@@ -156,15 +156,29 @@ def test_graph_processes_get_the_graph_priority_or_the_launcher_says_why(tmp_pat
     child = subprocess.Popen(["sleep", "30"])
     try:
         la = Launcher([], log_dir=tmp_path, nice=-3)
-        la._prioritise(child.pid)
+        la._prioritise(child.pid, ProcessSpec("onboard", []))
         if la.priority_problem is None:            # allowed here (root or CAP_SYS_NICE): applied
             assert os.getpriority(os.PRIO_PROCESS, child.pid) == -3
         else:                                      # not allowed: said so, left as it was
             assert "CAP_SYS_NICE" in la.priority_problem
             assert os.getpriority(os.PRIO_PROCESS, child.pid) == os.getpriority(os.PRIO_PROCESS, 0)
         la2 = Launcher([], log_dir=tmp_path, nice=os.getpriority(os.PRIO_PROCESS, 0) + 1)   # lowering: always allowed
-        la2._prioritise(child.pid)
+        la2._prioritise(child.pid, ProcessSpec("onboard", []))
         assert la2.priority_problem is None and os.getpriority(os.PRIO_PROCESS, child.pid) == la2.nice
+        la2._prioritise(child.pid, ProcessSpec("sim", [], nice_offset=3))           # below the graph
+        assert os.getpriority(os.PRIO_PROCESS, child.pid) == la2.nice + 3 == la2.applied_nice["sim"]
     finally:
         child.kill()
         child.wait()
+
+
+def test_the_simulator_runs_below_the_flight_graph_in_every_layout():
+    """Issue 18: the simulator stands in for what takes no onboard CPU on the vehicle (plant, PX4): its
+    process runs nice_offset steps below the graph's, composed or not; a bad offset is refused."""
+    graph = load_graph("sim_showcase")
+    for mode in ("file", "split", "isolate"):
+        off = {p.name: p.nice_offset for p in resolve(graph, mode=mode)}
+        assert off["sim"] == 10 and all(v == 0 for k, v in off.items() if k != "sim"), (mode, off)
+    bad = dict(graph, processes=[dict(graph["processes"][0], nice_offset=-2)] + graph["processes"][1:])
+    with pytest.raises(LaunchError, match="nice_offset"):
+        resolve(bad)

@@ -35,7 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     bus = None
     if spec.get("local_topics"):
         bus = localbus.LocalBus(spec["local_topics"], log=lambda s: print(f"process {spec['name']}: {s}", flush=True),
-                                mode=os.environ.get("SAFEMAV_LOCALBUS", "queue"))
+                                mode=os.environ.get("SAFEMAV_LOCALBUS", "queue"),
+                                drain_budget_s=float(os.environ.get("SAFEMAV_DRAIN_BUDGET_MS", "4")) * 1e-3)
     localbus.install(bus)
     nodes = []
     code = 0
@@ -105,11 +106,17 @@ def _call_each(nodes, method: str) -> None:
 
 def _watch_foreign_publishers(bus, node) -> None:
     """Every 5 s: a publisher of a local topic in another process does not reach this process's
-    subscribers (safemav.common.localbus) — say so, once per topic, in the log and on /diagnostics."""
+    subscribers (safemav.common.localbus) — say so, once per topic, in the log and on /diagnostics; and
+    how long the messages handed over from other threads (the MAVLink receive thread's IMU) waited for
+    the executor: the process falling behind the vehicle shows there first (issue 18)."""
     from rclpy.clock import Clock, ClockType
     told: set = set()
 
     def check():
+        diag = getattr(node, "diag", None)
+        if diag is not None:
+            diag.set("localbus_wait_max_ms", round(bus.age_max_s * 1e3, 1))
+            diag.set("localbus_late_20ms", bus.late)
         try:
             found = bus.foreign_publishers(node.count_publishers)
         except Exception:  # noqa: BLE001 - a graph query failing is no reason to stop

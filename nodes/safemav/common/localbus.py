@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 import traceback
 from typing import Callable, Iterable
 
@@ -138,11 +139,16 @@ def publish_adapted(publisher, native, to_cdr: Callable[[], bytes]) -> None:
 
 class LocalBus:
     def __init__(self, topics: Iterable[str], log: Callable[[str], None] | None = None, mode: str = "queue",
-                 drain_batch: int = 4):
+                 drain_batch: int = 4, drain_budget_s: float = 0.004):
         if mode not in ("inline", "queue"):
             raise ValueError(f"local bus mode {mode!r}: must be inline or queue")
+        if not 0.0 <= drain_budget_s <= 1.0:
+            raise ValueError(f"drain_budget_s {drain_budget_s!r}: must be in [0, 1] s")
         self.mode = mode
         self.drain_batch = max(1, int(drain_batch))
+        self.drain_budget_s = float(drain_budget_s)
+        self.age_max_s = 0.0                      # the oldest a queued message was when delivered [s]
+        self.late = 0                             # queued messages delivered more than 20 ms after their publish
         self.lock = threading.RLock()             # the process's callback lock (see the module doc)
         self.topics = frozenset(topics)
         self._subs: dict[str, list[LocalSubscription]] = {t: [] for t in self.topics}
@@ -197,7 +203,7 @@ class LocalBus:
         if not subs:
             return
         if self.mode == "queue" and self._owner is not None and threading.get_ident() != self._owner:
-            self._q.put((topic, msg, adapted, cdr))
+            self._q.put((topic, msg, adapted, cdr, time.monotonic()))
             self.queued += 1
             if not self._wake_pending.is_set():
                 self._wake_pending.set()
@@ -207,18 +213,32 @@ class LocalBus:
         self._call(subs, msg, adapted, cdr)
 
     def drain(self) -> None:
-        """Deliver what other threads published (executor thread): at most ``drain_batch`` messages, then
-        the rest in a new task behind whatever the executor has queued meanwhile. Taking the whole
-        backlog in one task starved the process's DDS inputs: the EventsExecutor runs one event per
-        turn, first in, first out, so each DDS message (mocap, ground truth, diagnostics: ~400
-        events a second here) waited for a whole drain, and a loaded machine's longer drains left
-        them seconds late (issue 18)."""
+        """Deliver what other threads published (executor thread): ``drain_batch`` messages, and more while
+        the drain has taken less than ``drain_budget_s`` of wall time, then the rest in a new task behind
+        whatever the executor has queued meanwhile.
+
+        Why both bounds (issue 18): taking the whole backlog in one task starved the process's DDS
+        inputs: the EventsExecutor runs one event per turn, first in, first out, so each DDS message
+        (mocap, ground truth, clock: ~400 events a second here) waited for a whole drain, and a loaded
+        machine's longer drains left them seconds late. Four messages a turn instead starved the
+        queue: each new turn waited 1.4 ms (median; p90 7.6 ms) behind the other events, the turns
+        carried fewer messages than the 400 Hz IMU brought, and the 400 Hz chain fell 50-500 ms
+        behind the vehicle in realtime_square (a false motor declaration, a crash). A budget of a few
+        milliseconds lets a backlog drain while a DDS message still waits one budget at most."""
         self._wake_pending.clear()
-        for _ in range(self.drain_batch):
+        t0 = time.monotonic()
+        n = 0
+        while n < self.drain_batch or time.monotonic() - t0 < self.drain_budget_s:
             try:
-                topic, msg, adapted, cdr = self._q.get_nowait()
+                topic, msg, adapted, cdr, t_put = self._q.get_nowait()
             except queue.Empty:
                 return
+            n += 1
+            age = time.monotonic() - t_put
+            if age > self.age_max_s:
+                self.age_max_s = age
+            if age > 0.02:
+                self.late += 1
             self._call(self._subs.get(topic, ()), msg, adapted, cdr)
         if not self._q.empty() and not self._wake_pending.is_set():
             self._wake_pending.set()

@@ -323,13 +323,14 @@ def share_clock(nodes) -> int:
 
 
 _CB_PROFILE = os.environ.get("SAFEMAV_CB_PROFILE")
+_CB_MIN_S = float(os.environ.get("SAFEMAV_CB_PROFILE_MIN_MS", "1")) * 1e-3
 _CB_ROWS: list = []
 
 
 def _dump_cb_profile() -> None:
     with open(f"{_CB_PROFILE}-{os.getpid()}.txt", "w") as fh:
-        for t0, d, lab in _CB_ROWS:
-            fh.write(f"{t0:.6f} {d * 1e3:.3f} {lab}\n")
+        for t0, d, c, lab in _CB_ROWS:
+            fh.write(f"{t0:.6f} {d * 1e3:.3f} {c * 1e3:.3f} {lab}\n")
 
 
 if _CB_PROFILE:
@@ -338,8 +339,10 @@ if _CB_PROFILE:
 
 
 def _profiled(fn, label: str):
-    """Developer aid (``SAFEMAV_CB_PROFILE=PATH``): the wall duration of every callback over 1 ms, with
-    its start (perf_counter s), written to ``PATH-<pid>.txt`` at exit: what holds up a composed
+    """Developer aid (``SAFEMAV_CB_PROFILE=PATH``): the wall duration of every callback over 1 ms
+    (``SAFEMAV_CB_PROFILE_MIN_MS``), with
+    its start (perf_counter s) and the thread's CPU time meanwhile (less than the wall: preempted, or
+    waiting for the GIL), written to ``PATH-<pid>.txt`` at exit: what holds up a composed
     process's executor. A local topic's delivery runs inside its publisher's callback, so durations
     nest. Off: the callback itself, no wrapper."""
     if not _CB_PROFILE or fn is None or inspect.iscoroutinefunction(fn):
@@ -347,13 +350,13 @@ def _profiled(fn, label: str):
     import time as _t
 
     def run(*a, **k):
-        t0 = _t.perf_counter()
+        t0, c0 = _t.perf_counter(), _t.thread_time()
         try:
             return fn(*a, **k)
         finally:
             d = _t.perf_counter() - t0
-            if d > 1e-3:
-                _CB_ROWS.append((t0, d, label))
+            if d > _CB_MIN_S:
+                _CB_ROWS.append((t0, d, _t.thread_time() - c0, label))
     return run
 
 

@@ -49,6 +49,17 @@ class NmpcNodeParams(NmpcParams):
                                             "from the state predicted that far with the command in force")
     tick_deadline_ms: float = param(10.0, gt=0, hi=1000, unit="ms",
                                     doc="a solve longer than this is a deadline miss (counted, reported)")
+    stale_skip_s: float = param(0.025, lo=0, hi=1, unit="s",
+                                doc="a tick whose state is older than this on the graph clock when it is taken "
+                                    "(the process fell behind the vehicle and works through a backlog) is "
+                                    "skipped, at most max_stale_skips in a row: the next command comes from a "
+                                    "newer state and the backlog drains; 0: never skip")
+    max_stale_skips: int = param(4, lo=0, hi=50, doc="stale ticks skipped in a row at most: then a tick is "
+                                                      "solved whatever its state's age")
+    age_compensation_max_s: float = param(0.05, lo=0, hi=0.2, unit="s",
+                                          doc="a tick's state already this old on the graph clock when the tick "
+                                              "starts (the process behind the vehicle) is predicted that much "
+                                              "further too, up to this; 0: delay_compensation_s only")
     recovery: RecoveryParams = section(RecoveryParams)
 
 
@@ -62,6 +73,9 @@ class NmpcNode(SafemavNode):
         self.t_x = -1e9
         self.ref = None
         self.tick = 0
+        self._skips = 0                   # stale ticks skipped in a row
+        self.stale_skips = 0
+        self.diag.count("stale_ticks_skipped", 0)
         self.misses = 0
         self.fallbacks = 0
         self.pub = self.create_publisher(WrenchStamped, T.WRENCH_CMD, QOS_STREAM)
@@ -98,8 +112,28 @@ class NmpcNode(SafemavNode):
             self.diag.count("rejected_odometry")
             return
         self.x = x
-        self.t_x = self.now_s()
-        self._tick(m.header.stamp, t)
+        self.t_x = now = self.now_s()
+        age = now - t
+        if self._stale(age):
+            return
+        self._tick(m.header.stamp, t, age)
+
+    def _stale(self, age_s: float) -> bool:
+        """Skip this tick? Real time on a saturated onboard computer (issue 18): when the process falls
+        behind, the odometry of the last tens of milliseconds waits in a queue and each of its ticks would
+        cost a solve (with the allocation and the link, ~3 of the ~4 ms the 400 Hz chain costs per tick)
+        for a command that is obsolete when it leaves: the backlog then never drains, the commands act
+        ever later and the vehicle goes unstable (realtime_square: 60-100 ms behind, then a false motor
+        declaration). Skipping such ticks drains it within a few ticks; ``max_stale_skips`` bounds the
+        time without a new command."""
+        lim = self.p.stale_skip_s
+        if lim <= 0 or age_s <= lim or self._skips >= self.p.max_stale_skips:
+            self._skips = 0
+            return False
+        self._skips += 1
+        self.stale_skips += 1
+        self.diag.count("stale_ticks_skipped")
+        return True
 
     def _on_ref(self, ref: ReferenceArrays | None) -> None:
         if ref is None:
@@ -167,15 +201,17 @@ class NmpcNode(SafemavNode):
             self.diag.set("disturbance_f_W_n", [round(float(v), 2) for v in f_W])
             self.diag.set("disturbance_m_B_nm", [round(float(v), 3) for v in m_B])
 
-    def _tick(self, stamp, t: float) -> None:
+    def _tick(self, stamp, t: float, age_s: float = 0.0) -> None:
         self._update_disturbance(t)
         if self.recovery.stage == "stabilise":
             ch = self.recovery.update(self.now_s(), self.x[10:13], self.x[3:7])
             if ch is not None:
                 self._apply_recovery(ch[0], "attitude recovered")
         # the command computed now acts delay_compensation_s later: start from the state then, reached with
-        # the command in force until then (the model with the disturbance estimate)
-        tau = self.p.delay_compensation_s
+        # the command in force until then (the model with the disturbance estimate). A state that was already
+        # age_s old on the graph clock when its tick came (real time, the process behind the vehicle: issue
+        # 18) is that much older still: predicted further, up to age_compensation_max_s
+        tau = self.p.delay_compensation_s + min(max(0.0, age_s), self.p.age_compensation_max_s)
         x0 = predict(self.x, self._u_last, tau, self._mass, self._J, self.core.f_dist, self.core.m_dist)
         t0 = t + tau
         if self.ref is None:
