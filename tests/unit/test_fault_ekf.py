@@ -97,6 +97,20 @@ def test_model_matched_failure_and_reduced_model():
     assert np.all(e.L[healthy] > 0.85)
 
 
+def test_a_held_step_declares_nothing_and_the_first_step_without_hold_decides():
+    """Issue 18: the node holds declarations while its inputs are known to be late; the filter runs on,
+    nothing is declared while held, and the evidence is decided on the first timely step."""
+    data = _matched_data(600, fail=2, fail_step=200, seed=2)
+    ekf = HealthEkf(FaultParams(max_failures=2))
+    det = {}
+    for k, (fr, gyro, acc) in enumerate(data):
+        e = ekf.step(DT, fr, gyro, acc, hold=k < 400)          # held until 0.5 s after the failure
+        for i in e.newly_failed:
+            det[i] = k
+    assert ekf.n_held == 400
+    assert list(det) == [2] and 400 <= det[2] < 420, det     # declared on the first step without hold
+
+
 def test_rejects_bad_inputs_without_touching_state():
     ekf = HealthEkf()
     fr = np.full(6, 3.0)

@@ -271,6 +271,7 @@ class HealthEkf:
         self._f_hi = prop.f_max_pos
         self.n_rejected = 0
         self.n_gated = 0
+        self.n_held = 0                    # steps on which a declaration was held (hold=True)
         self.n_resets = 0
         self._y = np.zeros(4)
         nbuf = int(math.ceil(p.isolate_max_window_s / 0.0025)) + 8   # 400 Hz nominal
@@ -355,11 +356,13 @@ class HealthEkf:
         from dataclasses import replace
         return replace(est, rejected=True, newly_failed=[], n_rejected=self.n_rejected)
 
-    def step(self, dt, f_ref, gyro_B, acc_z) -> HealthEstimate:
+    def step(self, dt, f_ref, gyro_B, acc_z, hold: bool = False) -> HealthEstimate:
         """One EKF step.
 
         dt: s since the last step; f_ref (6,): signed reference thrusts N (allocation output);
         gyro_B (3,): bias-corrected body rate rad/s; acc_z: body-z specific force m/s^2.
+        hold: filter as usual but declare (and isolate) nothing on this step; the evidence stays and is
+        decided on the first step without it (the node holds while its inputs are known to be late).
         """
         p = self.params
         try:
@@ -402,6 +405,9 @@ class HealthEkf:
         self._t += dt
         if p.isolate and self._t < max(p.isolate_min_history_s, self._t_quiet):
             room = 0                         # too little history, or cooling down after a rejection
+        if hold:                             # the caller knows its inputs are late (see FaultNode): filter, decide later
+            room = 0
+            self.n_held += 1
         if p.isolate:
             active = ~self._failed & (np.abs(fr) >= p.detect_min_thrust_n)
             deficit = float(np.sum(np.maximum(1.0 - L[active], 0.0)))

@@ -21,6 +21,11 @@ from safemav.common.rosnode import ERROR, OK, QOS_LATCHED, QOS_STREAM, SafemavNo
 from .core import FaultParams, HealthEkf, deliverable, thrust_caps
 
 
+# a stamp older than this on the node's clock is not the process running late but another clock (a recording
+# replayed without its /clock): the timing rules below leave it alone
+_LAG_MAX_S = 1.0
+
+
 @dataclass(frozen=True)
 class FaultNodeParams(FaultParams):
     bias_filter_s: float = param(2.0, gt=0, hi=100, unit="s", doc="time constant of the gyro-bias follower")
@@ -29,6 +34,11 @@ class FaultNodeParams(FaultParams):
                                           "motors do not follow f_r (and a vehicle on the ground does not follow "
                                           "the rigid-body model), so no declaration is possible then; each arming "
                                           "starts from healthy motors")
+    hold_when_behind_s: float = param(0.03, lo=0, hi=1, unit="s",
+                                      doc="an IMU sample older than this on the graph clock when it is taken (the "
+                                          "process fell behind the vehicle) declares no failure: the filter runs "
+                                          "on and decides on the first timely sample; a failure during such a "
+                                          "stretch is found that much later. 0: never hold")
 
 
 class FaultNode(SafemavNode):
@@ -76,7 +86,12 @@ class FaultNode(SafemavNode):
         if f.shape != (6,) or not finite(f):
             self.diag.count("rejected_commands")
             return
-        t = stamp_to_s(m.header.stamp)
+        # a command acts after its stamp (the state it was computed from) and not before it was computed:
+        # behind the vehicle (real time on a loaded computer, issue 18) the two differ by tens of ms, and
+        # pairing the IMU of those ms with a command not yet sent read as a motor failure
+        t, now = stamp_to_s(m.header.stamp), self.now_s()
+        if t < now < t + _LAG_MAX_S:
+            t = now
         self.history.append((t, f))
         if len(self.history) > 16:
             self.history.pop(0)
@@ -117,7 +132,13 @@ class FaultNode(SafemavNode):
         if self.p.require_armed and not self.armed:
             return                      # disarmed: the motors are stopped whatever f_r says
         f_ref = deliverable(f_ref, self.p.vehicle.propulsion, self.voltage, self.caps)   # a sagging battery caps them
-        est = self.core.step(dt, f_ref, g - self.bias, m.linear_acceleration.z)
+        # behind the vehicle (the sample is older than hold_when_behind_s on the graph clock when it is taken):
+        # commands and IMU are paired with tens of ms of timing error and the control is degraded: no motor is
+        # declared from such data, the filter runs on and decides on the first timely sample (issue 18)
+        hold = 0 < self.p.hold_when_behind_s < self.now_s() - t < _LAG_MAX_S
+        if hold:
+            self.diag.count("held_behind")
+        est = self.core.step(dt, f_ref, g - self.bias, m.linear_acceleration.z, hold=hold)
         if est.rejected:
             self.diag.count("rejected_imu")
             return

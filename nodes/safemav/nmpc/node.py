@@ -94,6 +94,11 @@ class NmpcNode(SafemavNode):
         self.obs = (DisturbanceObserver(p.disturbance, p.vehicle.mass_kg, p.vehicle.inertia_kgm2)
                     if p.disturbance.enabled else None)
         self._u_last = np.array([0.0, 0.0, 0.0, p.vehicle.hover_thrust_n])
+        # the commands sent, with the graph time each came into force: max(the state's stamp, the clock when
+        # it was published) + delay_compensation_s. The observer pairs a state with the command in force at
+        # its stamp: behind the vehicle (issue 18) the newest command was sent only now, and pairing it with
+        # an older state read the difference as a disturbance
+        self._u_hist: list[tuple[float, np.ndarray]] = []
         self._z_ground: float | None = None
         self._mass, self._J = p.vehicle.mass_kg, np.asarray(p.vehicle.inertia_kgm2, dtype=float)
         self._obs_stage = "healthy"
@@ -114,6 +119,8 @@ class NmpcNode(SafemavNode):
         self.x = x
         self.t_x = now = self.now_s()
         age = now - t
+        if not 0.0 < age < 1.0:     # on time, or another clock (a recording replayed without its /clock)
+            age = 0.0
         if self._stale(age):
             return
         self._tick(m.header.stamp, t, age)
@@ -191,7 +198,7 @@ class NmpcNode(SafemavNode):
         if stage == "stabilise":                 # the recovery's first stage acts on its own model alone
             return
         airborne = z - self._z_ground > self.p.disturbance.min_height_m
-        f_W, m_B = self.obs.update(t, self.x[7:10], self.x[10:13], self.x[3:7], self._u_last, airborne)
+        f_W, m_B = self.obs.update(t, self.x[7:10], self.x[10:13], self.x[3:7], self._u_at(t), airborne)
         if stage != "healthy":
             # five motors: the yaw moment the allocation cannot give reads as a yaw disturbance, and taking
             # it (all three axes) crashed the showcase; roll and pitch (a CoM offset) and the force stay
@@ -200,6 +207,13 @@ class NmpcNode(SafemavNode):
         if self.tick % 100 == 0:
             self.diag.set("disturbance_f_W_n", [round(float(v), 2) for v in f_W])
             self.diag.set("disturbance_m_B_nm", [round(float(v), 3) for v in m_B])
+
+    def _u_at(self, t: float) -> np.ndarray:
+        """The command in force at graph time t (the oldest one kept if t is older still)."""
+        for t_on, u in reversed(self._u_hist):
+            if t_on <= t:
+                return u
+        return self._u_hist[0][1] if self._u_hist else self._u_last
 
     def _tick(self, stamp, t: float, age_s: float = 0.0) -> None:
         self._update_disturbance(t)
@@ -232,6 +246,11 @@ class NmpcNode(SafemavNode):
         u = sol.u0
         if finite(u):
             self._u_last = np.clip(u, self.core.u_min, self.core.u_max)
+            now = self.now_s()
+            t_on = now if t < now < t + 1.0 else t          # sent now: in force from then (see _u_hist)
+            self._u_hist.append((t_on + self.p.delay_compensation_s, self._u_last))
+            if len(self._u_hist) > 16:
+                del self._u_hist[0]
             w = WrenchStamped()
             w.header.stamp = stamp
             w.header.frame_id = T.BODY_FRAME
