@@ -254,9 +254,11 @@ def test_lockstep_each_fresh_setpoint_advances_exactly_one_tick(emu_rig, ros):
     # setpoints reach the emulator, and in lockstep each one advances the plant by one control tick
     rig = emu_rig(EmulatorParams(lockstep=True, realtime=False, lockstep_timeout_s=3.0, max_speed_factor=1.0),
                   # land_on_stale off: the stream stops on purpose here, the vehicle is to stay in OFFBOARD
-                  {"output_mode": "motors", "stream_rate_hz": 20.0, "max_command_age_s": 0.04,
+                  {"output_mode": "motors", "stream_rate_hz": 20.0, "max_command_age_s": 0.045,
                    "land_on_stale": False})
-    rig.stream(lambda: rig.motors([0.5] * 6), rate_hz=50.0)
+    # 100 Hz before arming: a loaded machine's scheduling gaps must not age the stream past 45 ms (under
+    # ci-under-load 50 Hz did once: "no fresh setpoint stream"); the keep-alive (20 Hz) still cannot repeat
+    rig.stream(lambda: rig.motors([0.5] * 6), rate_hz=100.0)
     ros.spin_for(0.3)
     assert rig.call_arm(True).success
     assert ros.spin_until(lambda: rig.emu.fcu.armed and rig.emu.fcu.mode_name == "OFFBOARD", 5)

@@ -49,11 +49,14 @@ class NmpcNodeParams(NmpcParams):
                                             "from the state predicted that far with the command in force")
     tick_deadline_ms: float = param(10.0, gt=0, hi=1000, unit="ms",
                                     doc="a solve longer than this is a deadline miss (counted, reported)")
-    stale_skip_s: float = param(0.025, lo=0, hi=1, unit="s",
+    stale_skip_s: float = param(0.0, lo=0, hi=1, unit="s",
                                 doc="a tick whose state is older than this on the graph clock when it is taken "
                                     "(the process fell behind the vehicle and works through a backlog) is "
                                     "skipped, at most max_stale_skips in a row: the next command comes from a "
-                                    "newer state and the backlog drains; 0: never skip")
+                                    "newer state and the backlog drains; 0 (the default): never skip. Off: "
+                                    "beside a busy process (ci-under-load) 0.025 s dropped 22 % of the ticks "
+                                    "of realtime_square, and its own effect was not measured apart from the "
+                                    "local bus's drain budget (issue 18)")
     max_stale_skips: int = param(4, lo=0, hi=50, doc="stale ticks skipped in a row at most: then a tick is "
                                                       "solved whatever its state's age")
     age_compensation_max_s: float = param(0.05, lo=0, hi=0.2, unit="s",
