@@ -54,6 +54,7 @@ from safemav.common import quat, trace  # noqa: E402
 from safemav.common.params import param, section  # noqa: E402
 
 from .core import BatteryState, MocapSample, Periodic, Plant, PlantState  # noqa: E402
+from .px4_attitude import Px4Attitude  # noqa: E402
 from .px4 import (FORCE_MAGIC, MAIN_AUTO, MAIN_OFFBOARD, MODES, SUB_LAND, FlightStack,  # noqa: E402
                   Px4Params, Setpoint)
 
@@ -197,6 +198,10 @@ class Px4Emulator:
         self.plant = plant
         self.p = params or EmulatorParams()
         self.fcu = FlightStack(plant.vehicle, self.p.px4)
+        # the flight controller's loops run on its own attitude estimate from its own IMU draws (issue 19)
+        self._att = Px4Attitude(self.p.px4.attitude) if self.p.px4.attitude.enabled else None
+        self._att_rng = np.random.default_rng([int(plant.seed), 0x5A]) if self._att is not None else None
+        self._att_ready = False
         self.on_tick = on_tick
         # the link face: None = MAVLink over UDP (udp/bind); else an object that offers the vehicle over
         # another link (sim.link = dds: safemav.sim.px4_dds.Px4DdsFace, PX4's uXRCE-DDS topics). It replaces
@@ -405,7 +410,8 @@ class Px4Emulator:
                 fcu.on_setpoint(self._delayed.popleft()[1])
             if self._step_i % self.p.rate_loop_divisor == 0:
                 st = P.state
-                self._cmd = fcu.update(P.t, dt * self.p.rate_loop_divisor, st)
+                self._cmd = fcu.update(P.t, dt * self.p.rate_loop_divisor,
+                                       self._fcu_view(st, dt * self.p.rate_loop_divisor))
             P.step(dt, self._cmd)
             self._step_i += 1
             t = P.t
@@ -430,6 +436,34 @@ class Px4Emulator:
                 if self.stats["on_tick_errors"] == 1:
                     self.statustext(mavlink.MAV_SEVERITY_WARNING, f"sim hook error: {type(e).__name__}")
         return info
+
+    def _fcu_view(self, st: PlantState, dt: float) -> PlantState:
+        """The state the flight controller's loops see: the plant's position and velocity (EKF2 with the
+        vision pose is not modelled), PX4's own attitude and filtered rates from an IMU draw of its own
+        (``Px4Attitude``: the plant's biases, white noise of the plant's densities at the loop's rate)."""
+        a = self._att
+        if a is None:
+            return st
+        imu = self.plant.params.imu
+        bg, ba = self.plant.imu_biases
+        if not self._att_ready:              # PX4 boots at rest: its attitude from the sensors, and the
+            a.reset(st.q_WB, st.w_B)         # gyro offsets of its calibration (the bias's walk after that
+            a.bias_B = -bg                   # is the estimator's to learn)
+            self._att_ready = True
+        gyro, acc = st.w_B + bg, st.specific_force_B + ba
+        if imu.enabled:
+            n = self._att_rng.standard_normal(6) * math.sqrt(1.0 / dt)
+            gyro = gyro + imu.gyro_noise_density * n[:3]
+            acc = acc + imu.acc_noise_density * n[3:]
+        a.update(dt, gyro, acc, st.a_WB, quat.yaw(st.q_WB))
+        return dataclasses.replace(st, q_WB=a.q_WB.copy(), w_B=a.w_B.copy())
+
+    def fcu_attitude(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q_WB, w_B) as the flight controller reports them (its estimate; the plant's when it has none)."""
+        if self._att is not None and self._att_ready:
+            return self._att.q_WB, self._att.w_B
+        st = self.plant.state
+        return st.q_WB, st.w_B
 
     def set_link_delay(self, sampler) -> None:
         """Lockstep: each MAVLink setpoint reaches the flight controller ``sampler()`` s (sim time) after it
@@ -544,15 +578,15 @@ class Px4Emulator:
         self._tx.scaled_pressure_send(int(ts * 1e3), p_hpa, 0.0, 2500)
 
     def _send_attitude_quaternion(self, t: float):
-        st = self.plant.state
-        q = q_enu_flu_to_ned_frd(st.q_WB)
-        w = st.w_B * _FRD
+        q_WB, w_B = self.fcu_attitude()
+        q = q_enu_flu_to_ned_frd(q_WB)
+        w = w_B * _FRD
         self._tx.attitude_quaternion_send(int(t * 1e3), q[3], q[0], q[1], q[2], *w, [0.0, 0.0, 0.0, 0.0])
 
     def _send_attitude(self, t: float):
-        st = self.plant.state
-        q = q_enu_flu_to_ned_frd(st.q_WB)
-        w = st.w_B * _FRD
+        q_WB, w_B = self.fcu_attitude()
+        q = q_enu_flu_to_ned_frd(q_WB)
+        w = w_B * _FRD
         roll, pitch, yaw = quat.to_euler(q)
         self._tx.attitude_send(int(t * 1e3), roll, pitch, yaw, *w)
 

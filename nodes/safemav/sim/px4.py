@@ -21,8 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from safemav.common import quat
-from safemav.common.params import param
+from safemav.common.params import param, section
 from safemav.common.vehicle import G, Vehicle, allocation_matrix
+
+from .px4_attitude import Px4AttitudeParams
 
 # PX4 custom main modes / auto sub modes (px4_custom_mode.h)
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
@@ -81,6 +83,7 @@ class Px4Params:
     disarm_land_s: float = param(2.0, lo=0, hi=60, unit="s", doc="COM_DISARM_LAND (0 = off)")
     disarm_preflight_s: float = param(10.0, lo=0, hi=600, unit="s", doc="COM_DISARM_PRFLT (0 = off)")
     battery_min_remaining: float = param(0.15, lo=0, hi=1, doc="arming needs this state of charge")
+    attitude: Px4AttitudeParams = section(Px4AttitudeParams)   # the inner loop's own estimate (issue 19)
 
 
 @dataclass
