@@ -4,6 +4,7 @@
     safemav campaign mpc-vs-nmpc [--speeds ...]   (safemav_tools.campaign_mpc)
     safemav campaign landing [--speeds ...] [--seeds ...] [--winds ...]   (safemav_tools.campaign_landing)
     safemav campaign writing [--texts ...] [--speeds ...] [--sizes ...]   (safemav_tools.campaign_writing)
+    safemav campaign robustness [--axes ...] [--scenarios ...] [--resume]  (safemav_tools.campaign_robustness)
 
 ``faults``: every motor × {motor_failure_hover, motor_failure_square} × seeds × wind, as thesis
 4.8.2 and beyond.  Each run is a normal ``safemav sim`` run (its own folder with metrics.json);
@@ -81,15 +82,19 @@ def main(argv: list[str]) -> int:
     if argv and argv[0] == "writing":              # aerial writing: texts x speeds x sizes (thesis 5.9)
         from . import campaign_writing
         return int(campaign_writing.main(argv) or 0)
+    if argv and argv[0] == "robustness":           # stability margins over mass, thrust, CoM, latency, wind
+        from . import campaign_robustness
+        return int(campaign_robustness.main(argv) or 0)
     if argv and argv[0] == "landing":              # landing on the moving target at Table 3.1's speeds
         from . import campaign_landing
         return int(campaign_landing.main(argv) or 0)
-    ap = argparse.ArgumentParser(prog="safemav campaign", epilog="mpc-vs-nmpc, writing and landing have options "
+    ap = argparse.ArgumentParser(prog="safemav campaign", epilog="mpc-vs-nmpc, writing, landing and robustness have options "
                                  "of their own: safemav campaign NAME --help. The options below are faults'.")
-    ap.add_argument("name", choices=["faults", "mpc-vs-nmpc", "writing", "landing"],
+    ap.add_argument("name", choices=["faults", "mpc-vs-nmpc", "writing", "landing", "robustness"],
                     help="faults: motor failures x seeds x winds (4.8); mpc-vs-nmpc: the linear MPC against the "
                          "NMPC at increasing speed (6.2); writing: texts x speeds x sizes (5.9); landing: the "
-                         "moving target at Table 3.1's speeds (3.6)")
+                         "moving target at Table 3.1's speeds (3.6); robustness: the stability margins over "
+                         "mass, thrust, CoM, latency and wind (params/campaigns/robustness.yaml)")
     ap.add_argument("--seeds", default="1,2,3")
     ap.add_argument("--motors", default="1,2,3,4,5,6")
     ap.add_argument("--winds", default="none,gusts")

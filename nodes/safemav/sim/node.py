@@ -84,7 +84,7 @@ class SimNodeParams(SimConfig):
     bind_port: int = param(0, lo=0, hi=65535, doc="local UDP port of the emulator (0 = any free port)")
     truth_every: int = param(1, lo=1, hi=100, doc="publish ground truth every n-th 10 ms tick")
     speed_factor_unarmed: float = param(1.0, lo=0, hi=100, doc="free-run speed before OFFBOARD (x real time)")
-    lockstep_link_delay_s: float = param(0.0, lo=0, hi=0.05, unit="s", assumed=True,
+    lockstep_link_delay_s: float = param(0.0, lo=0, hi=0.1, unit="s", assumed=True,
                                          doc="lockstep only: the command latency a real-time run has and lockstep "
                                              "would not (onboard computer to flight controller, its output stage), "
                                              "added to the plant's motors.command_delay_s at the mixer output")

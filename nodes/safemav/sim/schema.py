@@ -31,7 +31,7 @@ class MotorDynamics:
                                    doc="sensorless ESC re-synchronisation after a reversal")
     rotor_inertia_kgm2: float = param(6.0e-5, lo=0, hi=1e-2, unit="kg m^2", assumed=True,
                                       doc="propeller + motor bell; 12 g 9.5in prop ~ mL^2/12 + bell")
-    command_delay_s: float = param(0.0, lo=0, hi=0.05, unit="s", assumed=True,
+    command_delay_s: float = param(0.0, lo=0, hi=0.15, unit="s", assumed=True,
                                    doc="dead time from the flight controller's mixer output to the ESCs "
                                        "(PWM/OneShot frame + ESC input filter); 0 = none")
 
