@@ -1,7 +1,7 @@
 """``safemav campaign robustness``: the stability margins of issue 19 (item 3).
 
     safemav campaign robustness [--axes mass_pct,latency_ms] [--scenarios hover,step] [--seeds 1]
-                                [--values latency_ms=0,20,40] [--resume] [--record] [--out DIR]
+                                [--values latency_ms=0,20,40] [--set KEY=VALUE] [--resume] [--record] [--out DIR]
                                 [--file params/campaigns/robustness.yaml]
 
 The campaign file (``params/campaigns/robustness.yaml``) lists the scenarios, the axes with their
@@ -276,6 +276,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--values", action="append", default=[], metavar="AXIS=V1,V2",
                     help="replace an axis's values (repeatable)")
     ap.add_argument("--seeds", default=None, help="comma-separated seeds (default: the file's)")
+    ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                    help="a parameter for every run (a candidate setting against the same grid; repeatable)")
     ap.add_argument("--resume", action="store_true", help="reuse the run folders of OUT that have a metrics.json")
     ap.add_argument("--record", action="store_true", help="also record every run to MCAP")
     ap.add_argument("--out", type=Path, default=None)
@@ -329,9 +331,9 @@ def main(argv=None) -> int:
         if reused:
             doc = json.loads(mf.read_text())
         else:
-            doc = run_once(r.scenario, r.seed, out, list(r.sets), a.record)
+            doc = run_once(r.scenario, r.seed, out, list(a.sets) + list(r.sets), a.record)
             flown += 1
-        row = {"scenario": r.scenario, "axis": r.axis, "value": r.value, "seed": r.seed, "sets": list(r.sets),
+        row = {"scenario": r.scenario, "axis": r.axis, "value": r.value, "seed": r.seed, "sets": list(a.sets) + list(r.sets),
                "run": str(out.relative_to(a.out)), **verdict(defn["scenarios"][r.scenario], doc)}
         rows.append(row)
         left = sum(1 for rr in runs[k:] if not (a.resume and (a.out / rr.name / "metrics.json").exists()))
