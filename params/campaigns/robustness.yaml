@@ -26,7 +26,7 @@ axes:
   thrust_pct: [-15, -10, -5, 0, 5]
   com_x_cm:   [1.2, 2, 3, 4]
   latency_ms: [0, 10, 20, 30, 40, 60]
-  wind_mps:   [0, 2, 4, 6]
+  wind_mps:   [0, 2, 4, 6, 8, 10]
 seeds: [1]
 # issue 19's goal: every scenario stable over these ranges, and meeting its figure over the inner ones
 goal:

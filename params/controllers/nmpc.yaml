@@ -19,13 +19,20 @@ nmpc:
     # CoM offset 131.7 -> 1.1 mm in x. Off on the ground (min_height_m) and after a motor failure.
     disturbance:
       enabled: true
-    # ASSUMED: a command acts ~6 ms after the state it was computed from (real time here: IMU -> wire
+    # Until session 11, 6 ms (ASSUMED): a command acts ~6 ms after the state it was computed from (real time here: IMU -> wire
     # 2.3 ms median, then the flight controller's next 250 Hz mixer step; lockstep models 4 ms). The NMPC
     # starts from the state predicted that far. Showcase seed 1 against the mismatched plant, real time:
     # without it the five-motor flight flipped at a square corner (1 of 2 runs; lockstep with 12 ms of
     # link delay too), with it RMSE 0.065 m, detection 0.060 s, altitude loss 0.150/0.195 m in 2 runs
     # (lockstep 0.066 m, 0.070 s, 0.162 m).
-    delay_compensation_s: 0.006
+    # 20 ms since session 11 (safemav campaign robustness): a delay the compensation does not cover
+    # costs far more than one it over-covers. Lockstep, seed 1: with 6 ms, 10 ms of extra command latency
+    # already set the motors into a limit cycle (hover RMSE 0.10 m, the step never settled, motor 1's
+    # failure not recovered); with 20 ms all three met their figures at +10 ms, and at 0 ms extra hover
+    # 3.5 mm (3.1), step 2.44 s (2.43), showcase RMSE 0.056 m (0.054), detection 0.070 s, altitude loss
+    # 0.143 m (0.13-0.14). Real time, realtime_square seeds 1-4 in a slow batch: no false declaration in
+    # 3 of 4 runs with 20 ms, 0 of 4 with 6 ms.
+    delay_compensation_s: 0.02
     deadline_ms: 40.0                      # core fallback only beyond this; ticks over 10 ms are counted as misses
     state_timeout_s: 0.1
     # Healthy flight uses positive thrust only (allocation: healthy_bidirectional false), so the 4-D
