@@ -16,11 +16,13 @@
 # Per scenario: the figure is the scenario file's own `require:` (README figures with their margins);
 # `stable:` says what "still flying under control" means, in the same rule language (a number is an
 # upper bound, true/false must match, a metric the run did not produce fails).
+# `max_declarations`: how many motor failures the health monitor may declare for the figure to count
+# (issue 19: no false alarm; motor_failure_hover has its one real failure).
 scenarios:
-  hover:               {metric: hover_rmse_m, stable: {position_max_err_m: 0.5}}
-  waypoints:           {metric: position_rmse_m, stable: {position_max_err_m: 0.5}}
-  step:                {metric: settle_time_s, stable: {settle_time_s: 8.0}}
-  motor_failure_hover: {metric: altitude_loss_m, stable: {recovered: true}}
+  hover:               {metric: hover_rmse_m, stable: {position_max_err_m: 0.5}, max_declarations: 0}
+  waypoints:           {metric: position_rmse_m, stable: {position_max_err_m: 0.5}, max_declarations: 0}
+  step:                {metric: settle_time_s, stable: {settle_time_s: 8.0}, max_declarations: 0}
+  motor_failure_hover: {metric: altitude_loss_m, stable: {recovered: true}, max_declarations: 1}
 axes:
   mass_pct:   [-20, -10, 4, 10, 20]
   thrust_pct: [-15, -10, -5, 0, 5]

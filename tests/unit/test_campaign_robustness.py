@@ -95,6 +95,15 @@ def test_a_crash_or_a_missing_run_is_not_stable_and_a_bound_decides_the_figure()
                                            "passed": True, "require_failed": [], "events": []}}
     v = C.verdict(rule, good)
     assert v["stable"] and v["meets_figure"] and v["value_metric"] == 0.004
+    assert v["motor_declarations"] == 0
+    alarm = {"completed": True, "metrics": dict(good["metrics"], events=[
+        "1.54s fault: armed: motor health estimation running",
+        "2.67s fault: motor 6 failed: isolated (EKF choice 3, onset 55 ms ago, gain 530)",
+        "2.67s nmpc: motor 6 failed: NMPC stage stabilise"])}
+    assert C.verdict(rule, alarm)["motor_declarations"] == 1 and C.verdict(rule, alarm)["meets_figure"]
+    strict = dict(rule, max_declarations=0)       # a healthy scenario: the declaration is a false alarm
+    v = C.verdict(strict, alarm)
+    assert v["stable"] and not v["meets_figure"] and "no false alarm" in v["figure_failed"][-1]
     crash = {"completed": True, "metrics": dict(good["metrics"], events=["12.00s sim: vehicle crashed"])}
     assert not C.verdict(rule, crash)["stable"] and not C.verdict(rule, crash)["meets_figure"]
     wide = {"completed": True, "metrics": dict(good["metrics"], position_max_err_m=0.9, passed=False,

@@ -128,6 +128,11 @@ def crashed(m: dict) -> bool:
     return any("crashed" in e for e in m.get("events", []))
 
 
+def declarations(m: dict) -> int:
+    """Motor failures the health monitor declared (in a scenario without a fault, each is a false alarm)."""
+    return sum(1 for e in m.get("events", []) if " fault: motor " in e and " failed" in e)
+
+
 def verdict(scenario_rule: dict, doc: dict) -> dict:
     """One run's row fields: the metric, whether it met its figure and whether it stayed stable."""
     m = doc.get("metrics", {}) or {}
@@ -136,10 +141,15 @@ def verdict(scenario_rule: dict, doc: dict) -> dict:
     unstable = check(scenario_rule.get("stable", {}), m) if completed else ["no metrics"]
     stable = completed and took_off and not crashed(m) and not unstable
     figure_failed = list(m.get("require_failed", ["no metrics"]))
+    n_decl = declarations(m) if completed else None
+    allowed = scenario_rule.get("max_declarations")
+    if allowed is not None and n_decl is not None and n_decl > int(allowed):
+        figure_failed.append(f"motor_declarations = {n_decl} (at most {int(allowed)}: no false alarm)")
     return {"metric": scenario_rule["metric"], "value_metric": m.get(scenario_rule["metric"]),
             "completed": completed, "took_off": took_off, "crashed": crashed(m),
             "meets_figure": bool(stable and m.get("passed") and not figure_failed),
             "stable": bool(stable), "figure_failed": figure_failed, "unstable_because": unstable,
+            "motor_declarations": n_decl,
             "false_positives": m.get("false_positives"), "detection_delay_s": m.get("detection_delay_s"),
             "position_max_err_m": m.get("position_max_err_m"), "real_time_factor": m.get("real_time_factor")}
 
@@ -214,7 +224,7 @@ def table(rows: list[dict], defaults: dict[str, float], goal: dict, scenarios: l
     lines += ["", "Goal (campaign file): " + ("met" if not missed else "not met:")]
     lines += [f"- {x}" for x in missed]
     keys = ["scenario", "axis", "value", "seed", "metric", "value_metric", "meets_figure", "stable",
-            "figure_failed", "unstable_because"]
+            "motor_declarations", "figure_failed", "unstable_because"]
     lines += ["", "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     for r in rows:
         cells = []
