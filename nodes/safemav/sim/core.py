@@ -175,6 +175,7 @@ class Plant:
         self.vehicle = vehicle or Vehicle()
         self.params = plant or PlantParams()
         self.seed = int(self.params.seed if seed is None else seed)
+        self.teleports = 0                  # set_state and reset calls so far
         self._P = pack_params(self.vehicle, self.params)
         self.mass_kg = float(self._P[K.P_MASS])
         self.J = self.params.J
@@ -188,7 +189,9 @@ class Plant:
 
     # ------------------------------------------------------------------ set-up
     def reset(self, seed: int | None = None) -> None:
-        """Back to the initial state: landed at Ground.init_xy_m / init_yaw_rad, full battery."""
+        """Back to the initial state: landed at Ground.init_xy_m / init_yaw_rad, full battery (counted in
+        ``teleports`` as set_state is)."""
+        self.teleports += 1
         if seed is not None:
             self.seed = int(seed)
         self._rng = np.random.default_rng(self.seed)
@@ -229,7 +232,9 @@ class Plant:
 
     def set_state(self, r_WB=None, q_WB=None, v_WB=None, w_B=None, omega=None,
                   on_ground: bool | None = None) -> None:
-        """Overwrite parts of the true state (tests, scenario start in the air)."""
+        """Overwrite parts of the true state (tests, scenario start in the air). Counted in
+        ``teleports``: what estimates the state from sensors (the emulated PX4's) starts again from it."""
+        self.teleports += 1
         S = self._S
         if r_WB is not None:
             S[0:3] = _vec(r_WB, 3, "r_WB")

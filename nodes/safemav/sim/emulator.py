@@ -202,6 +202,7 @@ class Px4Emulator:
         self._att = Px4Attitude(self.p.px4.attitude) if self.p.px4.attitude.enabled else None
         self._att_rng = np.random.default_rng([int(plant.seed), 0x5A]) if self._att is not None else None
         self._att_ready = False
+        self._att_epoch = 0
         self.on_tick = on_tick
         # the link face: None = MAVLink over UDP (udp/bind); else an object that offers the vehicle over
         # another link (sim.link = dds: safemav.sim.px4_dds.Px4DdsFace, PX4's uXRCE-DDS topics). It replaces
@@ -446,10 +447,14 @@ class Px4Emulator:
             return st
         imu = self.plant.params.imu
         bg, ba = self.plant.imu_biases
-        if not self._att_ready:              # PX4 boots at rest: its attitude from the sensors, and the
-            a.reset(st.q_WB, st.w_B)         # gyro offsets of its calibration (the bias's walk after that
-            a.bias_B = -bg                   # is the estimator's to learn)
+        if not self._att_ready or self._att_epoch != self.plant.teleports:
+            # PX4 boots at rest: its attitude from the sensors, and the gyro offsets of its calibration
+            # (the bias's walk after that is the estimator's to learn). A vehicle set somewhere else by
+            # hand (Plant.set_state: tests, a start in the air) is a new boot: no real one is teleported
+            a.reset(st.q_WB, st.w_B)
+            a.bias_B = -bg
             self._att_ready = True
+            self._att_epoch = self.plant.teleports
         gyro, acc = st.w_B + bg, st.specific_force_B + ba
         if imu.enabled:
             n = self._att_rng.standard_normal(6) * math.sqrt(1.0 / dt)
