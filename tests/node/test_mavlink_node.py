@@ -487,7 +487,10 @@ def test_arm_and_offboard_on_a_multithreaded_executor(ros):
         while not stop.is_set():
             ex.spin_once(timeout_sec=0.02)
     spinner = th.Thread(target=spin, daemon=True)
-    peer = Px4LikePeer(f"udpout:127.0.0.1:{port}").start()
+    # PX4's own COM_OF_LOSS_T (1 s) rather than the peer's stricter 0.5 s: this test is about the services
+    # on several executor threads; a 0.5 s stall of the test process's stream on a busy host left
+    # OFFBOARD for AUTO.LOITER once (session 11), which is PX4's rule working, not the handshake failing
+    peer = Px4LikePeer(f"udpout:127.0.0.1:{port}", offboard_loss_s=1.0).start()
     pub = probe.create_publisher(AttitudeThrust, topics.ATTITUDE_SETPOINT, QOS_STREAM)
 
     def send():
