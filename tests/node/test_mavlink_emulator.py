@@ -260,7 +260,14 @@ def test_lockstep_each_fresh_setpoint_advances_exactly_one_tick(emu_rig, ros):
     # ci-under-load 50 Hz did once: "no fresh setpoint stream"); the keep-alive (20 Hz) still cannot repeat
     rig.stream(lambda: rig.motors([0.5] * 6), rate_hz=100.0)
     ros.spin_for(0.3)
-    assert rig.call_arm(True).success
+    # this test is about the ticks after arming: an arm request that met a 45 ms gap of this process's own
+    # stream (refused, as it must be: session 11, once on an idle host) is asked again, as a mission would
+    for _ in range(3):
+        res = rig.call_arm(True)
+        if res.success or "no fresh setpoint" not in res.message:
+            break
+        ros.spin_for(0.2)
+    assert res.success, res.message
     assert ros.spin_until(lambda: rig.emu.fcu.armed and rig.emu.fcu.mode_name == "OFFBOARD", 5)
     rig.stop_stream()
     assert ros.spin_until(lambda: not rig.node.gate.streaming, 5)
