@@ -172,6 +172,38 @@ def test_graph_processes_get_the_graph_priority_or_the_launcher_says_why(tmp_pat
         child.wait()
 
 
+def test_a_session_leading_child_gets_its_autogroup_nice_and_the_callers_group_is_never_touched(tmp_path):
+    """Issue 18: with the kernel's autogrouping each session is a scheduling group and CFS shares the CPU
+    between groups by the group's nice, so the graph's nice alone did nothing against a busy process of
+    another session. The launcher's children lead sessions of their own: their group gets their nice.
+    A child in the caller's session is not touched (it would re-prioritise the caller's whole group)."""
+    import os
+    import subprocess
+    from safemav_tools.launch import Launcher, ProcessSpec, autogroup_nice, set_autogroup_nice
+    own = autogroup_nice(os.getpid())
+    leader = subprocess.Popen(["sleep", "30"], start_new_session=True)
+    member = subprocess.Popen(["sleep", "30"])
+    try:
+        assert not set_autogroup_nice(member.pid, 7)                      # the caller's group: refused
+        assert autogroup_nice(os.getpid()) == own
+        if own is None:                                                   # no autogroups on this kernel
+            assert not set_autogroup_nice(leader.pid, 3)
+            return
+        assert set_autogroup_nice(leader.pid, 5) and autogroup_nice(leader.pid) == 5   # raising the nice: always allowed
+        la = Launcher([], log_dir=tmp_path, nice=-3)
+        la._prioritise(leader.pid, ProcessSpec("onboard", []))
+        if la.priority_problem is None:                                   # CAP_SYS_NICE here
+            assert autogroup_nice(leader.pid) == -3 == la.applied_autogroup_nice["onboard"]
+        la._prioritise(leader.pid, ProcessSpec("sim", [], nice_offset=10))
+        assert autogroup_nice(leader.pid) == 7 == la.applied_autogroup_nice["sim"]
+        la._prioritise(member.pid, ProcessSpec("other", []))
+        assert "other" not in la.applied_autogroup_nice and autogroup_nice(os.getpid()) == own
+    finally:
+        for c in (leader, member):
+            c.kill()
+            c.wait()
+
+
 def test_the_simulator_runs_below_the_flight_graph_in_every_layout():
     """Issue 18: the simulator stands in for what takes no onboard CPU on the vehicle (plant, PX4): its
     process runs nice_offset steps below the graph's, composed or not; a bad offset is refused."""

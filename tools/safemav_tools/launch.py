@@ -24,6 +24,7 @@ import dataclasses
 import importlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -193,8 +194,12 @@ def link_sets(links: dict, sets) -> list:
 # vehicle the plant and PX4 do not run on the onboard computer; here the simulator's process (plant at
 # 1 kHz, the PX4 emulator, the mocap) took the CPU from the onboard process as an equal, and the onboard
 # executor fell 50-100 ms behind the vehicle in the manoeuvres of realtime_square: a false motor
-# declaration in 3 of 6 runs, 5 of 5 seeds 1 and 5 (issue 18). With the simulator 10 steps below,
-# none in NN runs; the simulator still kept the wall clock (real-time factor 0.99).
+# declaration in 3 of 6 runs, 5 of 5 seeds 1 and 5 (issue 18).
+# Session 12 found that these nice values had not reached the scheduler across processes: every child
+# leads its own session, and with the kernel's autogrouping each session is a scheduling group, shared
+# out by the group's nice value, not the process's. The figures above are therefore what the host's
+# phases gave, not the priority. The launcher now also sets each child's autogroup nice
+# (``set_autogroup_nice``); the README's real-time section has the A/B.
 GRAPH_NICE = -10
 
 
@@ -206,6 +211,48 @@ def graph_nice() -> int:
         raise LaunchError(f"SAFEMAV_NICE={v!r}: must be an integer nice value (-20..19)") from None
 
 
+def autogroup_nice(pid: int) -> int | None:
+    """The nice value of ``pid``'s autogroup, None where the kernel has no autogroups (or they are off)."""
+    try:
+        with open(f"/proc/{pid}/autogroup") as f:
+            text = f.read()                      # "/autogroup-870 nice 0"
+        with open("/proc/sys/kernel/sched_autogroup_enabled") as f:
+            if f.read().strip() == "0":
+                return None
+    except OSError:
+        return None
+    m = re.search(r"nice\s+(-?\d+)", text)
+    return int(m.group(1)) if m else None
+
+
+def set_autogroup_nice(pid: int, nice: int) -> bool:
+    """Give ``pid``'s autogroup the nice value ``nice``; False where there is none or it is refused.
+
+    Why: every child of the launcher leads a session of its own (``start_new_session``, so that a stop
+    takes its whole process group), and with the kernel's autogrouping (``CONFIG_SCHED_AUTOGROUP``, on
+    in Ubuntu's and Debian's kernels) each new session is a scheduling group of its own. CFS first
+    shares the CPU between the groups by the *group's* nice value and only then between the processes
+    of a group by theirs (sched(7), "The autogroup feature"). A process's own nice value therefore did
+    nothing against a busy process of another session: the graph at nice -10 and a CPU-bound process at
+    nice 19 in the shell's session shared the cores as equals (issue 18; measured, ``launch.py``'s
+    GRAPH_NICE comment). Each child is alone in its autogroup, so the group's nice is its nice. A process
+    that is not a session leader shares its caller's group and is left alone."""
+    if os.environ.get("SAFEMAV_AUTOGROUP", "").strip() == "0":   # developer aid: A/B without it
+        return False
+    try:
+        alone = os.getsid(pid) == pid            # a session leader: the autogroup is its own
+    except OSError:
+        return False
+    if not alone or autogroup_nice(pid) is None:  # never touch the caller's own group
+        return False
+    try:
+        with open(f"/proc/{pid}/autogroup", "w") as f:
+            f.write(f"{int(nice)}\n")
+    except OSError:
+        return False
+    return autogroup_nice(pid) == int(nice)
+
+
 class Launcher:
     """Starts process specs as children, watches them, stops them in order."""
 
@@ -215,6 +262,7 @@ class Launcher:
         self.nice = graph_nice() if nice is None else int(nice)
         self.priority_problem: str | None = None     # why the processes could not get ``nice``
         self.applied_nice: dict[str, int] = {}        # process name -> the nice value it got
+        self.applied_autogroup_nice: dict[str, int] = {}   # process name -> its autogroup's nice (set_autogroup_nice)
         self.env = dict(os.environ if env is None else env)
         self.children: list[tuple[ProcessSpec, subprocess.Popen]] = []
         self.log_dir = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="safemav-logs-"))
@@ -239,6 +287,8 @@ class Launcher:
                                          "(needs CAP_SYS_NICE): a busy process beside it can starve it")
         except ProcessLookupError:       # it died at once: the launcher's watch reports it
             return
+        if set_autogroup_nice(pid, nice):
+            self.applied_autogroup_nice[spec.name] = nice
         try:
             self.applied_nice[spec.name] = os.getpriority(os.PRIO_PROCESS, pid)
         except OSError:
@@ -261,6 +311,8 @@ class Launcher:
                 if spec.nice_offset > 0:  # lowering needs no privilege
                     try:
                         os.setpriority(os.PRIO_PROCESS, child.pid, min(19, base + spec.nice_offset))
+                        if set_autogroup_nice(child.pid, min(19, base + spec.nice_offset)):
+                            self.applied_autogroup_nice[spec.name] = min(19, base + spec.nice_offset)
                         self.applied_nice[spec.name] = os.getpriority(os.PRIO_PROCESS, child.pid)
                     except OSError:
                         pass

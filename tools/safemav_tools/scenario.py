@@ -259,6 +259,7 @@ def run_scenario(args) -> int:
     metrics["process_exit_codes"] = codes
     metrics["graph_nice"] = None if launcher.priority_problem else launcher.nice   # None: not applied
     metrics["process_nice"] = dict(launcher.applied_nice)   # what each process really ran at
+    metrics["process_autogroup_nice"] = dict(launcher.applied_autogroup_nice)   # {} where the kernel has no autogroups
     metrics["fcu_connected"] = any(row[1] for row in series.get("fcu", []))
     metrics["mission_last_state"] = sup.mission_state
     metrics["mission_last_reason"] = sup.mission_reason
