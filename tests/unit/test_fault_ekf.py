@@ -172,6 +172,49 @@ def test_post_failure_flight_with_reversed_opposite_motor():
     assert np.max(np.abs(log.w_true[after])) < 10.0     # still flying under control
 
 
+def test_a_heavier_vehicle_is_no_motor_failure():
+    """Issue 19: 20 % more mass than the model (a payload) makes every motor look 17 % weak in the thrust
+    channel. Without the thrust scale s the isolation's no-failure model reads that as "one motor of six
+    stopped" (these seeds declared motors in aggressive flight: the check can fail); with it nothing is
+    declared and s is on its way to 1/1.2."""
+    found = {}
+    for scale in (False, True):
+        fp = FaultParams(max_failures=6, thrust_scale=scale)
+        found[scale] = []
+        for seed in (0, 2):
+            ekf = HealthEkf(fp)
+            log = run(SimConfig(profile="aggressive", seed=seed, duration_s=4.0, mass_scale=1.2), fp, ekf=ekf)
+            found[scale] += log.detections
+            assert ekf.s == 1.0 if not scale else 1 / 1.2 < ekf.s < 0.92, ekf.s
+    assert found[False] and not found[True], found
+
+
+def test_a_motor_failure_of_a_heavier_vehicle_is_still_found_in_time():
+    """The scale is slow against a failure and held once anything looks wrong: with 20 % more mass, a
+    stopped motor is still the one declared, within 0.2 s."""
+    fp = FaultParams(max_failures=6)
+    for profile, motor, seed in (("hover", 1, 31), ("aggressive", 0, 40)):
+        log = run(SimConfig(profile=profile, fail_motor=motor, seed=seed, duration_s=2.1, mass_scale=1.2), fp)
+        t_det, i_det = _first_detection(log)
+        assert i_det == motor and t_det - log.t_fail < 0.2, (profile, log.detections, log.t_fail)
+        assert [i for _, i in log.detections] == [motor]
+
+
+def test_the_thrust_scale_is_held_on_the_ground_learnt_in_the_air_and_relieves_the_motors():
+    """learn_scale=False (the node: below airborne_height_m): s stays 1 whatever the thrust channel says
+    (on the ground the contact carries the weight); in the air it finds the common 15 % and the motors'
+    L, which took the deficit first, go back to 1."""
+    data = _matched_data(4400, seed=4)
+    ekf = HealthEkf(FaultParams(max_failures=6))
+    for k, (fr, gyro, acc) in enumerate(data):
+        airborne = k >= 400
+        e = ekf.step(DT, fr, gyro, 0.85 * acc, learn_scale=airborne)   # 15 % less collective thrust
+        if k == 399:
+            assert ekf.s == 1.0 and np.all(e.L < 0.95)                  # the motors carry it meanwhile
+    assert e.thrust_scale == ekf.s == pytest.approx(0.85, abs=0.01) and not ekf.failed.any()
+    assert np.all(e.L > 0.97)
+
+
 def test_deliverable_thrust_is_capped_by_the_battery():
     """A sagging battery caps the thrust a full command gives (eq 2.9 at V): the filter is fed that,
     not the allocation's f_max, or the missing thrust reads as a weak motor."""

@@ -26,7 +26,9 @@ ROOT = Path(__file__).resolve().parents[2]
 def nmpc():
     p = PR.load(NmpcNodeParams, [ROOT / "params/vehicles/hex_bidir.yaml", ROOT / "params/controllers/nmpc.yaml"],
                 "nmpc")
-    return Nmpc(p)
+    # the wall-clock deadline is the node's business: on a loaded machine a slow solve would fall back here
+    # and fail a test about control (as test_nmpc_core does)
+    return Nmpc(dataclasses.replace(p, deadline_ms=1000.0))
 
 
 def _observer(nm):
@@ -83,6 +85,7 @@ def test_tilted_reference_balances_the_force():
 
 CASES = {
     "mass +15 %": dict(mass_kg=1.15 * 1.871),
+    "thrust coefficients -15 %": dict(thrust_scale=0.85),
     "2 N side force": dict(f_dist_W=np.array([2.0, 0.0, 0.0])),
     "0.2 N m pitch moment (CoM ~1 cm off)": dict(m_dist_B=np.array([0.0, 0.2, 0.0])),
 }

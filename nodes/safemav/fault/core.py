@@ -31,6 +31,21 @@ Robustness additions (the thesis lists false-alarm robustness as future work):
     is commanded at least ``detect_min_thrust_n`` (near zero thrust L is ill-conditioned);
   * slow external-torque states d_B (Gauss-Markov, tau_d = 30 s) absorb CoM offsets and slowly
     varying model errors, so they do not bias the health states;
+  * a common-mode scale s of the collective thrust (issue 19): a vehicle heavier than its model (a
+    payload, a bigger battery) or propellers weaker than k_T (air density, wear) make all six motors
+    look weak alike in m a_z. With h alone the filter, and above all the isolation's no-failure model
+    (h at h_bar), read 10-20 % of missing collective thrust as "one motor of six stopped": false
+    declarations at take-off at +20 % mass and -10 % thrust in the robustness campaign, and in the
+    test simulation at +20 % mass. s = LPF(m a_z) / LPF(sum f_ref) over ``scale_tau_s``, learnt in
+    the air only (the caller's ``learn_scale``: on the ground the contact carries the weight) and
+    only while the filter sees nothing wrong (no motor below ``scale_freeze_L``, no deficit count, no
+    failure, no innovation over ``scale_freeze_nis`` in the last ``scale_holdoff_s``); the EKF and the
+    isolation get m a_z / s. It is outside the EKF on purpose: as a state,
+    the uniform-deficit direction is shared by s and the six h, and the split (set by their process
+    noises) either left a mass error in the h for seconds or let s take part of a real failure's
+    deficit (measured, in the test simulation: a failure at +20 % mass declared on the wrong motor, a
+    held failure never declared). Frozen while anything
+    looks wrong, a failure's evidence stays whole;
   * h is clamped to [h_min, h_max] (h_max just above h_bar) so that an update cannot push an
     estimate into the flat top of the logistic where it would stay stuck;
   * the thrust states start at the first reference (no start-up transient in h).
@@ -148,6 +163,25 @@ class FaultParams:
                              doc="noise density of the yaw external torque")
     iterations: int = param(1, lo=1, hi=10, assumed=True,
                             doc="Gauss-Newton iterations of the measurement update (1 = plain EKF)")
+    thrust_scale: bool = param(True, doc="learn the common-mode scale s of the collective thrust (mass or "
+                                         "k_T error, see module doc); False: s = 1 (the filter before issue 19)")
+    scale_tau_s: float = param(3.0, gt=0, hi=100, unit="s", assumed=True,
+                               doc="time constant of the two low-passes whose ratio is s: long against a "
+                                   "failure's first 0.1 s, short against a flight. Measured in the test "
+                                   "simulation (48 switched-off motors, median delay; aggressive healthy "
+                                   "flight at 0.8/1.15/1.2 x mass, seeds 0-3): off 82 ms and 2 false "
+                                   "declarations; 1 s 88 ms, 2 s 86 ms, 3 s 84.5 ms, none")
+    scale_freeze_L: float = param(0.5, gt=0, lt=1.0, assumed=True,
+                                  doc="s is held while any commanded motor's L(h) is below this (a failure drops "
+                                      "its L below 0.5 within tens of ms; a uniform deficit spreads 10-20 % over "
+                                      "all six). Holding on a spread of the L instead (0.1) kept s from learning "
+                                      "in aggressive flight, where the L spread that much anyway")
+    scale_freeze_nis: float = param(3.0, gt=0, assumed=True,
+                                    doc="s is held for scale_holdoff_s after a normalised innovation above this")
+    scale_holdoff_s: float = param(0.2, lo=0, hi=5.0, unit="s", assumed=True,
+                                   doc="how long s is held after a large innovation")
+    scale_min: float = param(0.6, gt=0, lt=1.0, assumed=True, doc="clamp of s (beyond: not a model error)")
+    scale_max: float = param(1.4, gt=1.0, hi=3.0, assumed=True, doc="clamp of s")
     # isolation (not in the thesis): which motor, once the EKF says "a motor"
     isolate: bool = param(True, doc="re-decide a declared failure between the single-motor hypotheses "
                                     "over the window since the onset (see module doc)")
@@ -227,6 +261,7 @@ class HealthEstimate:
     n_rejected: int = 0
     n_gated: int = 0         # total innovations whose influence was limited
     isolation: dict | None = None  # set on the step a failure is declared (see HealthEkf._isolate)
+    thrust_scale: float = 1.0      # s: collective thrust measured / commanded (module doc)
 
 
 class HealthEkf:
@@ -316,6 +351,9 @@ class HealthEkf:
         self.P = np.diag(np.r_[np.full(3, p.sigma_w0 ** 2), np.full(6, p.sigma_f0 ** 2), np.full(6, sh0 ** 2),
                                sd0 ** 2])
         self._failed = np.zeros(N_MOTORS, dtype=np.bool_)
+        hover = p.vehicle.hover_thrust_n
+        self._s_num, self._s_den, self.s = hover, hover, 1.0   # LPF(m a_z), LPF(sum f_ref) N; s = their ratio
+        self._s_hold = 0.0                                     # s is held for this long (s)
         self._count = np.zeros(N_MOTORS, dtype=np.int64)
         self._last_sign = np.zeros(N_MOTORS)
         self._rev_timer = np.zeros(N_MOTORS)
@@ -356,13 +394,14 @@ class HealthEkf:
         from dataclasses import replace
         return replace(est, rejected=True, newly_failed=[], n_rejected=self.n_rejected)
 
-    def step(self, dt, f_ref, gyro_B, acc_z, hold: bool = False) -> HealthEstimate:
+    def step(self, dt, f_ref, gyro_B, acc_z, hold: bool = False, learn_scale: bool = True) -> HealthEstimate:
         """One EKF step.
 
         dt: s since the last step; f_ref (6,): signed reference thrusts N (allocation output);
         gyro_B (3,): bias-corrected body rate rad/s; acc_z: body-z specific force m/s^2.
         hold: filter as usual but declare (and isolate) nothing on this step; the evidence stays and is
         decided on the first step without it (the node holds while its inputs are known to be late).
+        learn_scale: the thrust scale s may learn on this step (in the air; the node holds it on the ground).
         """
         p = self.params
         try:
@@ -376,6 +415,8 @@ class HealthEkf:
             ok = False
         if not ok:
             return self._reject()
+        if p.thrust_scale:
+            acc = self._scale(dt, fr, acc, learn_scale)
         if self._fresh:                       # first step after reset: thrusts start at the reference
             self.x[K.IF:K.IH] = np.where(self._failed, 0.0, np.clip(fr, self._f_lo, self._f_hi))
             self.P[K.IF:K.IH, K.IF:K.IH] = np.diag(np.full(N_MOTORS, p.sigma_f * p.sigma_f * p.tau_f / 2.0))
@@ -439,9 +480,31 @@ class HealthEkf:
                                       logistic(h + p.n_sigma * s2, p.L_max), s2)
         est = HealthEstimate(L, L_lo, L_hi, self._failed.copy(), new, self.x[K.IH:K.IH + N_MOTORS].copy(), sig,
                              self.x[K.IF:K.IH].copy(), self.x[:3].copy(), self._y.copy(), False,
-                             self.n_rejected, self.n_gated, iso)
+                             self.n_rejected, self.n_gated, iso, self.s)
         self._last = est
         return est
+
+    def _scale(self, dt: float, fr: np.ndarray, acc: float, learn: bool) -> float:
+        """Learn s (module doc) from this step's m a_z and sum f_ref if allowed; acc_z / s."""
+        p = self.params
+        last = self._last
+        quiet = last is not None and not self._failed.any() and self._count.max() == 0 and self._dcount == 0
+        if quiet:
+            L = last.L[np.abs(fr) >= p.detect_min_thrust_n]
+            # a uniform deficit lowers all six alike; a failing motor drops alone, within tens of ms
+            quiet = L.size == 0 or float(L.min()) >= p.scale_freeze_L
+            # a failure's first sign is a jump of the innovations, before any L has moved: hold s a while
+            if float(np.max(np.abs(last.nis))) > p.scale_freeze_nis:
+                self._s_hold = p.scale_holdoff_s
+        self._s_hold = max(0.0, self._s_hold - dt)
+        quiet = quiet and self._s_hold <= 0.0
+        total = float(np.sum(np.clip(fr, self._f_lo, self._f_hi)))
+        if learn and quiet and total > 0.3 * p.vehicle.hover_thrust_n:
+            a = min(1.0, dt / p.scale_tau_s)
+            self._s_num += a * (p.vehicle.mass_kg * acc - self._s_num)
+            self._s_den += a * (total - self._s_den)
+            self.s = min(max(self._s_num / self._s_den, p.scale_min), p.scale_max)
+        return acc / self.s
 
     # ------------------------------------------------------------------ isolation
     def _isolate(self, suggested: int, suggested_by_ekf: bool = True) -> dict:
@@ -560,4 +623,4 @@ class HealthEkf:
             L=logistic(h, p.L_max), L_lo=logistic(h - p.n_sigma * sig, p.L_max),
             L_hi=logistic(h + p.n_sigma * sig, p.L_max), failed=self._failed.copy(), newly_failed=list(new),
             h=h, sigma_h=sig.copy(), f=self.x[K.IF:K.IH].copy(), w_B=self.x[:3].copy(), nis=self._y.copy(),
-            rejected=False, n_rejected=self.n_rejected, n_gated=self.n_gated)
+            rejected=False, n_rejected=self.n_rejected, n_gated=self.n_gated, thrust_scale=self.s)

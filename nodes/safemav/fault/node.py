@@ -39,6 +39,9 @@ class FaultNodeParams(FaultParams):
                                           "process fell behind the vehicle) declares no failure: the filter runs "
                                           "on and decides on the first timely sample; a failure during such a "
                                           "stretch is found that much later. 0: never hold")
+    airborne_height_m: float = param(0.2, lo=0, hi=10, unit="m", assumed=True,
+                                     doc="the thrust scale s learns only this far above the height at arming "
+                                         "(/odometry): on the ground the contact carries the weight")
 
 
 class FaultNode(SafemavNode):
@@ -60,6 +63,9 @@ class FaultNode(SafemavNode):
         self.create_subscription(FcuState, T.FCU_STATE, self._on_fcu, QOS_LATCHED)
         self.create_subscription(BatteryState, T.BATTERY, self._on_battery, 10)
         self.armed = False
+        self.z = float("nan")           # newest /odometry height, m
+        self.z_armed = float("nan")     # the height when armed (the ground under the vehicle)
+        self._n_pub = 0
         self.voltage = float("nan")     # no reading yet: f_r is taken as deliverable
         self.caps = thrust_caps(self.p.vehicle.propulsion, self.voltage)
         self.msg = MotorHealth()
@@ -76,6 +82,7 @@ class FaultNode(SafemavNode):
         if armed and not self.armed:
             self.core.reset()               # a new flight starts from healthy motors
             self.t_last = None
+            self.z_armed = self.z
             self.diag.event(OK, "armed: motor health estimation running")
         elif self.armed and not armed:
             self.diag.event(OK, "disarmed: motor health estimation paused")
@@ -99,6 +106,11 @@ class FaultNode(SafemavNode):
         self.t_ref = t
 
     def _on_odom(self, m: Odometry) -> None:
+        z = m.pose.pose.position.z
+        if np.isfinite(z):
+            self.z = float(z)
+            if self.armed and not np.isfinite(self.z_armed):
+                self.z_armed = self.z        # armed before the first state estimate
         g = self.last_gyro.get((m.header.stamp.sec, m.header.stamp.nanosec))
         if g is None:
             return
@@ -138,7 +150,8 @@ class FaultNode(SafemavNode):
         hold = 0 < self.p.hold_when_behind_s < self.now_s() - t < _LAG_MAX_S
         if hold:
             self.diag.count("held_behind")
-        est = self.core.step(dt, f_ref, g - self.bias, m.linear_acceleration.z, hold=hold)
+        airborne = self.z - self.z_armed > self.p.airborne_height_m     # False while either is unknown
+        est = self.core.step(dt, f_ref, g - self.bias, m.linear_acceleration.z, hold=hold, learn_scale=airborne)
         if est.rejected:
             self.diag.count("rejected_imu")
             return
@@ -157,6 +170,9 @@ class FaultNode(SafemavNode):
         msg.failed = [bool(x) for x in est.failed]
         msg.thrust_est_n = [float(x) for x in est.f]
         self.pub.publish(msg)
+        self._n_pub += 1
+        if self._n_pub % 400 == 0:                          # about once a second
+            self.diag.set("thrust_scale", f"{est.thrust_scale:.3f}")
         self.diag.status(ERROR if est.failed.any() else OK,
                          "failed: " + ",".join(str(i + 1) for i in np.flatnonzero(est.failed)) if est.failed.any()
                          else "all motors healthy")

@@ -27,6 +27,7 @@ class Plant:
     m_dist_B: np.ndarray = field(default_factory=lambda: np.zeros(3))
     dt_s: float = 0.001
     tau_u_s: float = 0.0      # first-order lag of the produced [M, T] (motor dynamics), 0 = none
+    thrust_scale: float = 1.0  # produced [M_x, M_y, T] / commanded: a uniform thrust-coefficient error (k_T)
     _u_act: np.ndarray | None = None
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -37,6 +38,7 @@ class Plant:
                 self._u_act = u_eff.copy()
             self._u_act += (u_eff - self._u_act) * (1.0 - np.exp(-self.dt_s / self.tau_u_s))
             u_eff = self._u_act.copy()
+        u_eff[[0, 1, 3]] *= self.thrust_scale      # roll/pitch moments are thrust differences: they scale too
         u_eff[0:3] += self.m_dist_B
         m = self.mass_kg
         if np.any(self.f_dist_W):
