@@ -34,8 +34,9 @@ class CountingFault(FaultNode):
         super()._on_odom(m)
 
 
-def _inputs(n_imu=400, seed=1):
-    """Hover-like inputs: IMU at 400 Hz, estimator odometry at the IMU stamps, commands at 100 Hz."""
+def _inputs(n_imu=400, seed=1, thrust_factor=1.0, z_m=lambda k: 0.0):
+    """Hover-like inputs: IMU at 400 Hz, estimator odometry at the IMU stamps, commands at 100 Hz
+    (``thrust_factor`` times the model's hover thrust; the odometry's height ``z_m(k)``)."""
     rng = np.random.default_rng(seed)
     out = []
     hover = 1.871 * 9.81 / 6
@@ -44,7 +45,7 @@ def _inputs(n_imu=400, seed=1):
         if k % 4 == 0:
             c = MotorCommands()
             c.header.stamp = s_to_stamp(t - 1e-4)
-            c.thrust_n = [float(hover + 0.05 * rng.standard_normal()) for _ in range(6)]
+            c.thrust_n = [float(thrust_factor * hover + 0.05 * rng.standard_normal()) for _ in range(6)]
             out.append((T.MOTOR_COMMANDS, c))
         m = Imu()
         m.header.stamp = s_to_stamp(t)
@@ -55,6 +56,7 @@ def _inputs(n_imu=400, seed=1):
         o = Odometry()
         o.header.stamp = m.header.stamp
         o.pose.pose.orientation.w = 1.0
+        o.pose.pose.position.z = float(z_m(k))
         o.twist.twist.angular.x, o.twist.twist.angular.y, o.twist.twist.angular.z = map(float, g - 0.002)
         out.append((T.ODOMETRY, o))
     return out
@@ -63,7 +65,8 @@ def _inputs(n_imu=400, seed=1):
 def test_replayed_inputs_reproduce_the_fault_monitor_output(ros, tmp_path):
     path = tmp_path / "fault.mcap"
     inputs = [T.IMU, T.MOTOR_COMMANDS, T.ODOMETRY]
-    fault = ros.add(CountingFault(context=ros.context))
+    # in hover from the first sample (no take-off in these inputs): the filter runs from arming
+    fault = ros.add(CountingFault(overrides={"ground_hold": False}, context=ros.context))
     # the monitor runs while the flight controller reports armed (latched /fcu/state, recorded too)
     fcu = ros.node("fcu").create_publisher(FcuState, T.FCU_STATE, QOS_LATCHED)
     fcu.publish(FcuState(connected=True, armed=True, mode="OFFBOARD", imu_rate_hz=400.0))
@@ -89,7 +92,7 @@ def test_replayed_inputs_reproduce_the_fault_monitor_output(ros, tmp_path):
     live = load_series(path, [T.MOTOR_HEALTH])[T.MOTOR_HEALTH]
     assert len(live["t"]) > 300  # the live run's outputs, as recorded
 
-    again = ros.add(CountingFault(context=ros.context))
+    again = ros.add(CountingFault(overrides={"ground_hold": False}, context=ros.context))
     out: list[MotorHealth] = []
     ros.node("probe").create_subscription(MotorHealth, T.MOTOR_HEALTH, out.append, 1000)
     steps = {t: 0 for t in inputs}
@@ -151,3 +154,41 @@ def test_the_monitor_runs_only_while_armed(ros):
     feed(msgs[1200:])
     ros.spin_for(0.2)
     assert len(out) == n                               # disarmed again: paused
+
+
+def test_the_monitor_holds_on_the_ground_and_starts_afresh_at_lift_off(ros):
+    """Issue 19: on the ground the contact carries the weight, so m a_z is g while the commanded thrust
+    ramps past it: a heavy vehicle's take-off (here 30 % over the model's hover thrust, the IMU still at g)
+    read as failing motors. The filter is held until the vehicle is airborne_height_m above where it was
+    armed and starts afresh there; with ground_hold off the same inputs drive the health down."""
+    results = {}
+    for hold in (True, False):
+        fault = ros.add(CountingFault(overrides={"ground_hold": hold, "max_failures": 0}, context=ros.context))
+        feeder = ros.node(f"inputs_{hold}")
+        pubs = {t: feeder.create_publisher(c, t, QOS_STREAM)
+                for t, c in ((T.IMU, Imu), (T.MOTOR_COMMANDS, MotorCommands), (T.ODOMETRY, Odometry))}
+        fcu = feeder.create_publisher(FcuState, T.FCU_STATE, QOS_LATCHED)
+        out: list[MotorHealth] = []
+        feeder.create_subscription(MotorHealth, T.MOTOR_HEALTH, out.append, 2000)
+        assert ros.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values())
+                              and fcu.get_subscription_count() >= 1, 15)
+        fcu.publish(FcuState(connected=True, armed=True, mode="OFFBOARD", imu_rate_hz=400.0))
+        assert ros.spin_until(lambda: fault.armed, 5)
+        sent = {t: 0 for t in pubs}
+        for topic, msg in _inputs(n_imu=400, thrust_factor=1.3):      # 1 s on the ground, thrust past the weight
+            sent[topic] += 1
+            pubs[topic].publish(msg)
+            assert ros.spin_until(lambda: fault.handled[topic] >= sent[topic], 5)
+        assert ros.spin_until(lambda: len(out) >= 390, 5)
+        results[hold] = min(min(m.health) for m in out)
+        if hold:
+            assert not fault.airborne and all(list(m.health) == list(out[0].health) for m in out)   # held
+            for topic, msg in _inputs(n_imu=200, seed=2, z_m=lambda k: 0.3):  # lifted off: s first (0.25 s), then it runs
+                sent[topic] += 1
+                pubs[topic].publish(msg)
+                assert ros.spin_until(lambda: fault.handled[topic] >= sent[topic], 5)
+            assert fault.airborne and fault.core._t > 0.05     # stepping again, from its reset at lift-off
+        ros.executor.remove_node(fault)
+        ros.nodes.remove(fault)
+        fault.destroy_node()
+    assert results[True] > 0.99 and results[False] < 0.9, results

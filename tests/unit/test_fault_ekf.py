@@ -101,7 +101,7 @@ def test_a_held_step_declares_nothing_and_the_first_step_without_hold_decides():
     """Issue 18: the node holds declarations while its inputs are known to be late; the filter runs on,
     nothing is declared while held, and the evidence is decided on the first timely step."""
     data = _matched_data(600, fail=2, fail_step=200, seed=2)
-    ekf = HealthEkf(FaultParams(max_failures=2))
+    ekf = HealthEkf(FaultParams(max_failures=2, scale_first_look_s=0.0))    # every step a filter step
     det = {}
     for k, (fr, gyro, acc) in enumerate(data):
         e = ekf.step(DT, fr, gyro, acc, hold=k < 400)          # held until 0.5 s after the failure
@@ -176,7 +176,8 @@ def test_a_heavier_vehicle_is_no_motor_failure():
     """Issue 19: 20 % more mass than the model (a payload) makes every motor look 17 % weak in the thrust
     channel. Without the thrust scale s the isolation's no-failure model reads that as "one motor of six
     stopped" (these seeds declared motors in aggressive flight: the check can fail); with it nothing is
-    declared and s is on its way to 1/1.2."""
+    declared. The thrust ratio measured is 1/1.2 less the IMU's centripetal share (it sits 2 cm above
+    the CoM); s applies what is beyond its 5 % dead band."""
     found = {}
     for scale in (False, True):
         fp = FaultParams(max_failures=6, thrust_scale=scale)
@@ -185,7 +186,11 @@ def test_a_heavier_vehicle_is_no_motor_failure():
             ekf = HealthEkf(fp)
             log = run(SimConfig(profile="aggressive", seed=seed, duration_s=4.0, mass_scale=1.2), fp, ekf=ekf)
             found[scale] += log.detections
-            assert ekf.s == 1.0 if not scale else 1 / 1.2 < ekf.s < 0.92, ekf.s
+            if scale:
+                assert ekf.s_measured == pytest.approx(1 / 1.2, abs=0.05), ekf.s_measured
+                assert ekf.s == pytest.approx(ekf.s_measured + 0.05)
+            else:
+                assert ekf.s == 1.0
     assert found[False] and not found[True], found
 
 
@@ -202,8 +207,8 @@ def test_a_motor_failure_of_a_heavier_vehicle_is_still_found_in_time():
 
 def test_the_thrust_scale_is_held_on_the_ground_learnt_in_the_air_and_relieves_the_motors():
     """learn_scale=False (the node: below airborne_height_m): s stays 1 whatever the thrust channel says
-    (on the ground the contact carries the weight); in the air it finds the common 15 % and the motors'
-    L, which took the deficit first, go back to 1."""
+    (on the ground the contact carries the weight); in the air it measures the common 15 %, applies what
+    is beyond its 5 % dead band, and the motors' L, which took the deficit first, come back up."""
     data = _matched_data(4400, seed=4)
     ekf = HealthEkf(FaultParams(max_failures=6))
     for k, (fr, gyro, acc) in enumerate(data):
@@ -211,8 +216,9 @@ def test_the_thrust_scale_is_held_on_the_ground_learnt_in_the_air_and_relieves_t
         e = ekf.step(DT, fr, gyro, 0.85 * acc, learn_scale=airborne)   # 15 % less collective thrust
         if k == 399:
             assert ekf.s == 1.0 and np.all(e.L < 0.95)                  # the motors carry it meanwhile
-    assert e.thrust_scale == ekf.s == pytest.approx(0.85, abs=0.01) and not ekf.failed.any()
-    assert np.all(e.L > 0.97)
+    assert ekf.s_measured == pytest.approx(0.85, abs=0.01) and not ekf.failed.any()
+    assert e.thrust_scale == ekf.s == pytest.approx(ekf.s_measured + 0.05)
+    assert np.all(e.L > 0.93)
 
 
 def test_deliverable_thrust_is_capped_by_the_battery():

@@ -70,6 +70,25 @@ def test_observer_holds_on_the_ground_and_clips():
     assert not obs.f_W.any() and not obs.initialised
 
 
+def test_observer_restarts_from_a_kept_force():
+    """At a motor failure the NMPC node keeps the force from before it (a payload does not change when a
+    motor stops): reset(f_W=...) starts from that force, clipped, with the moment zero; fed data that the
+    force explains, it stays there."""
+    m, J = 1.871, np.array([0.032, 0.034, 0.062])
+    obs = DisturbanceObserver(dataclasses.replace(DisturbanceParams(f_max_n=6.0), tau_u_s=0.0), m, J)
+    obs.reset(f_W=[0.5, -0.2, -3.8])
+    np.testing.assert_allclose(obs.f_W, [0.5, -0.2, -3.8])
+    assert not obs.m_B.any()
+    q, u = np.array([0.0, 0.0, 0.0, 1.0]), np.array([0.0, 0.0, 0.0, m * G])
+    v = np.zeros(3)
+    for k in range(200):
+        v = v + 0.01 * np.array([0.5, -0.2, -3.8]) / m
+        obs.update(0.01 * k, v, np.zeros(3), q, u)
+    np.testing.assert_allclose(obs.f_W, [0.5, -0.2, -3.8], atol=0.1)
+    obs.reset(f_W=[0.0, 0.0, -20.0])
+    assert obs.f_W[2] == -6.0                                  # clipped as every estimate
+
+
 def test_tilted_reference_balances_the_force():
     q = np.tile([0.0, 0.0, np.sin(0.3), np.cos(0.3)], (3, 1))   # yawed 0.6 rad
     T = np.full(3, 18.0)

@@ -36,7 +36,10 @@ Robustness additions (the thesis lists false-alarm robustness as future work):
     look weak alike in m a_z. With h alone the filter, and above all the isolation's no-failure model
     (h at h_bar), read 10-20 % of missing collective thrust as "one motor of six stopped": false
     declarations at take-off at +20 % mass and -10 % thrust in the robustness campaign, and in the
-    test simulation at +20 % mass. s = LPF(m a_z) / LPF(sum f_ref) over ``scale_tau_s``, learnt in
+    test simulation at +20 % mass. s is first measured over ``scale_first_look_s`` in the air (the
+    ratio of the integrals of m a_z and sum f_ref; the filter waits meanwhile: with s still 1, the
+    thrust ramp of a heavy take-off spread a 20 % deficit over the h and tripped the isolation 1-2.5 s
+    later), then follows LPF(m a_z) / LPF(sum f_ref) over ``scale_tau_s``, learnt in
     the air only (the caller's ``learn_scale``: on the ground the contact carries the weight) and
     only while the filter sees nothing wrong (no motor below ``scale_freeze_L``, no deficit count, no
     failure, no innovation over ``scale_freeze_nis`` in the last ``scale_holdoff_s``); the EKF and the
@@ -178,8 +181,16 @@ class FaultParams:
                                       "in aggressive flight, where the L spread that much anyway")
     scale_freeze_nis: float = param(3.0, gt=0, assumed=True,
                                     doc="s is held for scale_holdoff_s after a normalised innovation above this")
+    scale_first_look_s: float = param(0.25, lo=0, hi=5.0, unit="s", assumed=True,
+                                      doc="the first this long of learn_scale (just after lift-off) only measure "
+                                          "s, as the ratio of the integrals; the filter starts after it. 0: none")
     scale_holdoff_s: float = param(0.2, lo=0, hi=5.0, unit="s", assumed=True,
                                    doc="how long s is held after a large innovation")
+    scale_deadband: float = param(0.05, lo=0, hi=0.5, assumed=True,
+                                  doc="s takes only the part of the measured ratio beyond this: the filter without "
+                                      "s held its figures to +10 % mass and -5 % thrust (robustness campaign), and "
+                                      "a corrected operating point delayed some hover detections by 20-30 ms in the "
+                                      "test simulation (the h sit at their clamp)")
     scale_min: float = param(0.6, gt=0, lt=1.0, assumed=True, doc="clamp of s (beyond: not a model error)")
     scale_max: float = param(1.4, gt=1.0, hi=3.0, assumed=True, doc="clamp of s")
     # isolation (not in the thesis): which motor, once the EKF says "a motor"
@@ -329,10 +340,10 @@ class HealthEkf:
         # JIT warm-up / cache load here, not in the first 400 Hz tick nor in the first isolation (on a
         # cold cache the replay kernel compiles for seconds: it must not do so while a motor is failing)
         f_hover = np.full(N_MOTORS, v.hover_thrust_n / N_MOTORS)
-        self.step(0.0025, f_hover, np.zeros(3), 9.81)
+        self.step(0.0025, f_hover, np.zeros(3), 9.81, learn_scale=False)
         if p.isolate:
             for _ in range(int(p.isolate_min_history_s / 0.0025) + 2):
-                self.step(0.0025, f_hover, np.zeros(3), 9.81)
+                self.step(0.0025, f_hover, np.zeros(3), 9.81, learn_scale=False)
             self._isolate(0)
             self.last_isolation = None
         self.n_rejected = 0
@@ -352,8 +363,11 @@ class HealthEkf:
                                sd0 ** 2])
         self._failed = np.zeros(N_MOTORS, dtype=np.bool_)
         hover = p.vehicle.hover_thrust_n
-        self._s_num, self._s_den, self.s = hover, hover, 1.0   # LPF(m a_z), LPF(sum f_ref) N; s = their ratio
+        self._s_num, self._s_den, self.s = hover, hover, 1.0   # LPF(m a_z), LPF(sum f_ref) N; s from their ratio
+        self.s_measured = 1.0                                  # the ratio itself (s is its part beyond the dead band)
         self._s_hold = 0.0                                     # s is held for this long (s)
+        self._s_t = 0.0                                        # seconds of the first-look window so far
+        self._s_sum = [0.0, 0.0]                               # its integrals of m a_z and sum f_ref, N s
         self._count = np.zeros(N_MOTORS, dtype=np.int64)
         self._last_sign = np.zeros(N_MOTORS)
         self._rev_timer = np.zeros(N_MOTORS)
@@ -415,6 +429,8 @@ class HealthEkf:
             ok = False
         if not ok:
             return self._reject()
+        if p.thrust_scale and learn_scale and self._s_t < p.scale_first_look_s:
+            return self._first_look(dt, fr, acc)
         if p.thrust_scale:
             acc = self._scale(dt, fr, acc, learn_scale)
         if self._fresh:                       # first step after reset: thrusts start at the reference
@@ -484,6 +500,26 @@ class HealthEkf:
         self._last = est
         return est
 
+    def _applied(self, ratio: float) -> float:
+        """The scale the filter applies for a measured ratio: only its part beyond scale_deadband, clamped."""
+        p = self.params
+        self.s_measured = ratio
+        e = ratio - 1.0
+        e = math.copysign(max(abs(e) - p.scale_deadband, 0.0), e)
+        return min(max(1.0 + e, p.scale_min), p.scale_max)
+
+    def _first_look(self, dt: float, fr: np.ndarray, acc: float) -> HealthEstimate:
+        """Measure s over the first scale_first_look_s of learning; the filter does not step meanwhile."""
+        p = self.params
+        self._s_t += dt
+        self._s_sum[0] += p.vehicle.mass_kg * acc * dt
+        self._s_sum[1] += float(np.sum(np.clip(fr, self._f_lo, self._f_hi))) * dt
+        if self._s_t >= p.scale_first_look_s and self._s_sum[1] > 0.3 * p.vehicle.hover_thrust_n * self._s_t:
+            self.s = self._applied(self._s_sum[0] / self._s_sum[1])
+            self._s_num, self._s_den = self._s_sum[0] / self._s_t, self._s_sum[1] / self._s_t
+        from dataclasses import replace
+        return replace(self.current(), thrust_scale=self.s)
+
     def _scale(self, dt: float, fr: np.ndarray, acc: float, learn: bool) -> float:
         """Learn s (module doc) from this step's m a_z and sum f_ref if allowed; acc_z / s."""
         p = self.params
@@ -503,7 +539,7 @@ class HealthEkf:
             a = min(1.0, dt / p.scale_tau_s)
             self._s_num += a * (p.vehicle.mass_kg * acc - self._s_num)
             self._s_den += a * (total - self._s_den)
-            self.s = min(max(self._s_num / self._s_den, p.scale_min), p.scale_max)
+            self.s = self._applied(self._s_num / self._s_den)
         return acc / self.s
 
     # ------------------------------------------------------------------ isolation
@@ -612,6 +648,13 @@ class HealthEkf:
                 self.P[K.IH + i, K.IH + i] = sh0 ** 2
         self._last_sign[:] = last_sign
         self._rev_timer[:] = rev
+
+    def current(self) -> HealthEstimate:
+        """The estimate as it stands, without a step (what a caller publishes while it holds the filter)."""
+        if self._last is None:
+            return self._estimate([])
+        from dataclasses import replace
+        return replace(self._last, newly_failed=[], isolation=None)
 
     def _estimate(self, new, h=None, sig=None) -> HealthEstimate:
         p = self.params

@@ -2,7 +2,8 @@
 
 Inputs: /imu (gyro and body-z specific force), /motor_commands (the allocation's reference thrusts
 f_r, capped at what the motors can deliver at the /battery voltage), /odometry (to remove the
-estimator's gyro bias), /fcu/state (it runs while armed only).  Output: /motor_health with L(h) ± 3σ and the
+estimator's gyro bias, and its height: the filter is held on the ground and starts afresh at each
+lift-off, ``ground_hold``), /fcu/state (it runs while armed only).  Output: /motor_health with L(h) ± 3σ and the
 latched failed flags; a detection is a /diagnostics event.
 """
 from __future__ import annotations
@@ -40,8 +41,11 @@ class FaultNodeParams(FaultParams):
                                           "on and decides on the first timely sample; a failure during such a "
                                           "stretch is found that much later. 0: never hold")
     airborne_height_m: float = param(0.2, lo=0, hi=10, unit="m", assumed=True,
-                                     doc="the thrust scale s learns only this far above the height at arming "
-                                         "(/odometry): on the ground the contact carries the weight")
+                                     doc="the filter runs only this far above the height at arming (/odometry): "
+                                         "on the ground the contact carries the weight whatever the motors do")
+    ground_hold: bool = param(True, doc="hold the filter on the ground (below airborne_height_m) and start it "
+                                        "afresh at each lift-off (a latched failure is kept); False: it runs "
+                                        "from arming, as before issue 19")
 
 
 class FaultNode(SafemavNode):
@@ -65,6 +69,7 @@ class FaultNode(SafemavNode):
         self.armed = False
         self.z = float("nan")           # newest /odometry height, m
         self.z_armed = float("nan")     # the height when armed (the ground under the vehicle)
+        self.airborne = False
         self._n_pub = 0
         self.voltage = float("nan")     # no reading yet: f_r is taken as deliverable
         self.caps = thrust_caps(self.p.vehicle.propulsion, self.voltage)
@@ -83,6 +88,7 @@ class FaultNode(SafemavNode):
             self.core.reset()               # a new flight starts from healthy motors
             self.t_last = None
             self.z_armed = self.z
+            self.airborne = False
             self.diag.event(OK, "armed: motor health estimation running")
         elif self.armed and not armed:
             self.diag.event(OK, "disarmed: motor health estimation paused")
@@ -150,8 +156,21 @@ class FaultNode(SafemavNode):
         hold = 0 < self.p.hold_when_behind_s < self.now_s() - t < _LAG_MAX_S
         if hold:
             self.diag.count("held_behind")
-        airborne = self.z - self.z_armed > self.p.airborne_height_m     # False while either is unknown
-        est = self.core.step(dt, f_ref, g - self.bias, m.linear_acceleration.z, hold=hold, learn_scale=airborne)
+        # False while either height is unknown; half the height to come down again (no flicker at touchdown)
+        airborne = self.z - self.z_armed > self.p.airborne_height_m * (0.5 if self.airborne else 1.0)
+        if airborne != self.airborne:
+            if airborne and not self.core.failed.any():
+                self.core.reset()           # lift-off: what the filter saw on the ground is no evidence
+            self.diag.event(OK, "airborne: motor health estimation running" if airborne else
+                            "on the ground: motor health estimation held")
+            self.airborne = airborne
+        if self.p.ground_hold and not airborne:
+            # on the ground, with the thrust ramping up, m a_z stays g while sum f_r passes the weight: a
+            # heavier vehicle or weaker propellers read as a deficit there that drove two motors' L to 0.4
+            # before lift-off (robustness campaign, -15 % thrust). Nothing to learn: hold, publish as is.
+            est = self.core.current()
+        else:
+            est = self.core.step(dt, f_ref, g - self.bias, m.linear_acceleration.z, hold=hold, learn_scale=airborne)
         if est.rejected:
             self.diag.count("rejected_imu")
             return

@@ -49,6 +49,9 @@ class DisturbanceParams:
                             doc="clip of |m_B| per axis (half the NMPC's roll/pitch moment box)")
     min_height_m: float = param(0.2, lo=0, hi=10, unit="m", assumed=True,
                                 doc="airborne: this far above the height the vehicle started from")
+    keep_force_on_failure: bool = param(True, doc="at a motor failure keep the force estimated before it (the "
+                                                  "NMPC node; the moment is reset); False: reset both, as "
+                                                  "before session 12")
 
 
 class DisturbanceObserver:
@@ -72,11 +75,13 @@ class DisturbanceObserver:
         self._clip = [p.f_max_n] * 3 + [p.m_max_nm] * 3
         self.reset()
 
-    def reset(self) -> None:
-        """Forget everything: zero disturbance, large uncertainty."""
+    def reset(self, f_W=None) -> None:
+        """Forget everything: zero disturbance (or the force ``f_W`` N to start from), large uncertainty."""
         p = self.p
         self._y = [0.0] * 6                       # per axis: v_xyz (m/s), w_xyz (rad/s)
         self._d = [0.0] * 6                       # disturbance: f_W (N), m_B (N m)
+        if f_W is not None:
+            self._d[:3] = [min(p.f_max_n, max(-p.f_max_n, float(c))) for c in f_W]
         self._P00 = [1.0] * 6
         self._P01 = [0.0] * 6
         self._P11 = [(0.5 * p.f_max_n) ** 2] * 3 + [(0.5 * p.m_max_nm) ** 2] * 3

@@ -16,6 +16,7 @@ so the MAVLink node stops streaming and PX4's own failsafe takes over.
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,6 +106,10 @@ class NmpcNode(SafemavNode):
         self._z_ground: float | None = None
         self._mass, self._J = p.vehicle.mass_kg, np.asarray(p.vehicle.inertia_kgm2, dtype=float)
         self._obs_stage = "healthy"
+        # the observer's force estimate over the last ~0.3 s (100 Hz ticks): at a motor failure the one from
+        # before the failure began is kept (below)
+        self._f_hist: deque = deque(maxlen=max(1, int(round(0.3 * p.rate_hz))))
+        self._f_keep = np.zeros(3)
         self._path_every = max(1, int(round(self.p.rate_hz / self.p.path_rate_hz)))
         self.diag.set("backend", getattr(self.core, "backend", "?"))
 
@@ -187,18 +192,27 @@ class NmpcNode(SafemavNode):
 
     def _update_disturbance(self, t: float) -> None:
         """The observer learns in the air only (on the ground the contact is no disturbance: held). A motor
-        failure resets it; it is off while the recovery stabilises, and from the recovery's second stage
-        on it gives the force only."""
+        failure resets its moment; its force from before the failure (0.3 s before the declaration, ahead of
+        the failure's own transient) is kept: a payload, weak propellers or the wind do not change when a
+        motor stops, and the five-motor flight needs their compensation most (robustness campaign, session
+        12: at -10/-15 % thrust and +20 % mass the failure was found in 0.10 s and the vehicle then sank
+        1.9 m to the ground with the force reset to zero). While the recovery stabilises the kept force is
+        applied and nothing is learnt; from the recovery's second stage on the observer starts from it and
+        gives the force and the roll/pitch moment."""
         if self.obs is None:
             return
         z = float(self.x[2])
         self._z_ground = z if self._z_ground is None else min(self._z_ground, z)
         stage = self.recovery.stage
         if stage != self._obs_stage:             # a motor failed, or the attitude recovered: start afresh
+            if self._obs_stage == "healthy":
+                self._f_keep = (self._f_hist[0].copy() if self._f_hist and self.p.disturbance.keep_force_on_failure
+                                else np.zeros(3))
             self._obs_stage = stage
-            self.obs.reset()
-            self.core.set_disturbance(np.zeros(3), np.zeros(3))
-        if stage == "stabilise":                 # the recovery's first stage acts on its own model alone
+            self.obs.reset(f_W=self._f_keep)
+            self.core.set_disturbance(self._f_keep, np.zeros(3))
+            self.diag.set("disturbance_kept_f_W_n", [round(float(v), 2) for v in self._f_keep])
+        if stage == "stabilise":                 # the recovery's first stage: its own model and the kept force
             return
         airborne = z - self._z_ground > self.p.disturbance.min_height_m
         f_W, m_B = self.obs.update(t, self.x[7:10], self.x[10:13], self.x[3:7], self._u_at(t), airborne)
@@ -207,6 +221,8 @@ class NmpcNode(SafemavNode):
             # it (all three axes) crashed the showcase; roll and pitch (a CoM offset) and the force stay
             m_B = np.array([m_B[0], m_B[1], 0.0])
         self.core.set_disturbance(f_W, m_B)
+        if stage == "healthy":
+            self._f_hist.append(np.array(f_W, dtype=float))
         if self.tick % 100 == 0:
             self.diag.set("disturbance_f_W_n", [round(float(v), 2) for v in f_W])
             self.diag.set("disturbance_m_B_nm", [round(float(v), 3) for v in m_B])
