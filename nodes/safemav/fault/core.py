@@ -43,12 +43,12 @@ Robustness additions (the thesis lists false-alarm robustness as future work):
     the air only (the caller's ``learn_scale``: on the ground the contact carries the weight) and
     only while the filter sees nothing wrong (no motor below ``scale_freeze_L``, no deficit count, no
     failure, no innovation over ``scale_freeze_nis`` in the last ``scale_holdoff_s``); the EKF and the
-    isolation get m a_z / s. It is outside the EKF on purpose: as a state,
+    isolation get m a_z / s, s being the ratio's part beyond ``scale_deadband`` (5 %: the filter
+    without s held its figures that far). It is outside the EKF on purpose: as a state,
     the uniform-deficit direction is shared by s and the six h, and the split (set by their process
     noises) either left a mass error in the h for seconds or let s take part of a real failure's
     deficit (measured, in the test simulation: a failure at +20 % mass declared on the wrong motor, a
-    held failure never declared). Frozen while anything
-    looks wrong, a failure's evidence stays whole;
+    held failure never declared). Frozen while anything looks wrong, a failure's evidence stays whole;
   * h is clamped to [h_min, h_max] (h_max just above h_bar) so that an update cannot push an
     estimate into the flat top of the logistic where it would stay stuck;
   * the thrust states start at the first reference (no start-up transient in h).
@@ -172,8 +172,9 @@ class FaultParams:
                                doc="time constant of the two low-passes whose ratio is s: long against a "
                                    "failure's first 0.1 s, short against a flight. Measured in the test "
                                    "simulation (48 switched-off motors, median delay; aggressive healthy "
-                                   "flight at 0.8/1.15/1.2 x mass, seeds 0-3): off 82 ms and 2 false "
-                                   "declarations; 1 s 88 ms, 2 s 86 ms, 3 s 84.5 ms, none")
+                                   "flight at 0.8/1.15/1.2 x mass, seeds 0-3), before the first look and the "
+                                   "dead band: off 82 ms and 2 false declarations; 1 s 88 ms, 2 s 86 ms, "
+                                   "3 s 84.5 ms, none; with both (the defaults) 82 ms, none")
     scale_freeze_L: float = param(0.5, gt=0, lt=1.0, assumed=True,
                                   doc="s is held while any commanded motor's L(h) is below this (a failure drops "
                                       "its L below 0.5 within tens of ms; a uniform deficit spreads 10-20 % over "
