@@ -359,15 +359,22 @@ def test_bad_heartbeats_are_counted_and_do_not_count_as_a_link(ros, keys):
     try:
         ros.spin_for(0.3)
         pub = link.z.declare_publisher("mav1/gcs/heartbeat")
-        for payload in (b"", b"\xff" * 10, b"x" * 100_000, link.envelope("heartbeat", channel="cmd")):
-            pub.put(payload)
-        assert ros.spin_until(lambda: bridge.diag.counters.get("heartbeats_rejected", 0) >= 4, timeout=5)
+        rejected = lambda: bridge.diag.counters.get("heartbeats_rejected", 0)      # noqa: E731
+        # a put before the route to the bridge is up is dropped (on a loaded machine that took longer than
+        # the 0.3 s above, once in CI): send the bad ones again until they arrive
+        for _ in range(20):
+            for payload in (b"", b"\xff" * 10, b"x" * 100_000, link.envelope("heartbeat", channel="cmd")):
+                pub.put(payload)
+            if ros.spin_until(lambda: rejected() >= 4, timeout=0.5):
+                break
+        assert rejected() >= 4
         assert bridge.link.state == "never"
         good = link.envelope("heartbeat", channel="hb")
         pub.put(good)
         assert ros.spin_until(lambda: bridge.link.state == "ok", timeout=5)
+        n = rejected()
         pub.put(good)                                   # a replayed heartbeat is not a heartbeat
-        assert ros.spin_until(lambda: bridge.diag.counters.get("heartbeats_rejected", 0) >= 5, timeout=5)
+        assert ros.spin_until(lambda: rejected() >= n + 1, timeout=5)
         assert bridge.diag.counters["heartbeats"] == 1
     finally:
         link.close()
