@@ -116,18 +116,24 @@ def test_replayed_inputs_reproduce_the_fault_monitor_output(ros, tmp_path):
     assert np.all(live["health"] > 0.5)  # a healthy hover: nothing declared failed
 
 
-def test_the_monitor_runs_only_while_armed(ros):
-    """Disarmed motors are stopped whatever f_r says (the allocation keeps computing on the ground): no
-    health estimate, no declaration then; arming starts it, disarming pauses it."""
-    fault = ros.add(CountingFault(context=ros.context))
-    feeder = ros.node("inputs")
+def _feeder(ros, name: str, depth: int = 1000):
+    """Publishers of the monitor's inputs and /fcu/state, and the /motor_health it gets, once matched."""
+    feeder = ros.node(name)
     pubs = {t: feeder.create_publisher(c, t, QOS_STREAM)
             for t, c in ((T.IMU, Imu), (T.MOTOR_COMMANDS, MotorCommands), (T.ODOMETRY, Odometry))}
     fcu = feeder.create_publisher(FcuState, T.FCU_STATE, QOS_LATCHED)
     out: list[MotorHealth] = []
-    feeder.create_subscription(MotorHealth, T.MOTOR_HEALTH, out.append, 1000)
+    feeder.create_subscription(MotorHealth, T.MOTOR_HEALTH, out.append, depth)
     assert ros.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values())
                           and fcu.get_subscription_count() >= 1, 15)
+    return pubs, fcu, out
+
+
+def test_the_monitor_runs_only_while_armed(ros):
+    """Disarmed motors are stopped whatever f_r says (the allocation keeps computing on the ground): no
+    health estimate, no declaration then; arming starts it, disarming pauses it."""
+    fault = ros.add(CountingFault(context=ros.context))
+    pubs, fcu, out = _feeder(ros, "inputs")
     msgs = _inputs(n_imu=600)
     sent = {t: 0 for t in pubs}
 
@@ -164,14 +170,7 @@ def test_the_monitor_holds_on_the_ground_and_starts_afresh_at_lift_off(ros):
     results = {}
     for hold in (True, False):
         fault = ros.add(CountingFault(overrides={"ground_hold": hold, "max_failures": 0}, context=ros.context))
-        feeder = ros.node(f"inputs_{hold}")
-        pubs = {t: feeder.create_publisher(c, t, QOS_STREAM)
-                for t, c in ((T.IMU, Imu), (T.MOTOR_COMMANDS, MotorCommands), (T.ODOMETRY, Odometry))}
-        fcu = feeder.create_publisher(FcuState, T.FCU_STATE, QOS_LATCHED)
-        out: list[MotorHealth] = []
-        feeder.create_subscription(MotorHealth, T.MOTOR_HEALTH, out.append, 2000)
-        assert ros.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs.values())
-                              and fcu.get_subscription_count() >= 1, 15)
+        pubs, fcu, out = _feeder(ros, f"inputs_{hold}", depth=2000)
         fcu.publish(FcuState(connected=True, armed=True, mode="OFFBOARD", imu_rate_hz=400.0))
         assert ros.spin_until(lambda: fault.armed, 5)
         sent = {t: 0 for t in pubs}
