@@ -186,7 +186,10 @@ def test_a_session_leading_child_gets_its_autogroup_nice_and_the_callers_group_i
     try:
         assert not set_autogroup_nice(member.pid, 7)                      # the caller's group: refused
         assert autogroup_nice(os.getpid()) == own
-        if own is None:                                                   # no autogroups on this kernel
+        # `own` is None also where autogroups are on but the caller sits in the kernel's default group
+        # (a process tree that never called setsid, as in a CI container): /proc/<pid>/autogroup is then
+        # empty. The session leader's group is what decides whether there are autogroups here.
+        if autogroup_nice(leader.pid) is None:                            # no autogroups on this kernel
             assert not set_autogroup_nice(leader.pid, 3)
             return
         assert set_autogroup_nice(leader.pid, 5) and autogroup_nice(leader.pid) == 5   # raising the nice: always allowed

@@ -212,7 +212,9 @@ def graph_nice() -> int:
 
 
 def autogroup_nice(pid: int) -> int | None:
-    """The nice value of ``pid``'s autogroup, None where the kernel has no autogroups (or they are off)."""
+    """The nice value of ``pid``'s autogroup; None where the kernel has no autogroups (or they are off), and
+    also for a process in the kernel's default group (one whose ancestors never called setsid, e.g. in a
+    container started without a session): its ``/proc/<pid>/autogroup`` is empty."""
     try:
         with open(f"/proc/{pid}/autogroup") as f:
             text = f.read()                      # "/autogroup-870 nice 0"
