@@ -131,8 +131,9 @@ def _feeder(ros, name: str, depth: int = 1000):
 
 def test_the_monitor_runs_only_while_armed(ros):
     """Disarmed motors are stopped whatever f_r says (the allocation keeps computing on the ground): no
-    health estimate, no declaration then; arming starts it, disarming pauses it."""
-    fault = ros.add(CountingFault(context=ros.context))
+    estimation, no declaration then; arming starts it, disarming pauses it. The estimate as it stands is
+    still published at the IMU rate (a ground station tells "held" from "gone"; issue 18)."""
+    fault = ros.add(CountingFault(overrides={"ground_hold": False}, context=ros.context))   # armed = running
     pubs, fcu, out = _feeder(ros, "inputs")
     msgs = _inputs(n_imu=600)
     sent = {t: 0 for t in pubs}
@@ -143,23 +144,24 @@ def test_the_monitor_runs_only_while_armed(ros):
             pubs[topic].publish(msg)
             assert ros.spin_until(lambda: fault.handled[topic] >= sent[topic], 5)
     fcu.publish(FcuState(connected=True, armed=False, mode="POSCTL", imu_rate_hz=400.0))
+    n_imu = lambda part: sum(topic == T.IMU for topic, _ in part)
     feed(msgs[:600])
-    ros.spin_for(0.2)
-    assert out == []                                   # disarmed: nothing estimated
+    assert ros.spin_until(lambda: len(out) >= n_imu(msgs[:600]) - 1, 5)   # disarmed: published at the IMU rate ...
+    assert fault.core._t == 0.0 and all(list(m.health) == list(out[0].health) for m in out)   # ... held
     fcu.publish(FcuState(connected=True, armed=True, mode="OFFBOARD", imu_rate_hz=400.0))
     assert ros.spin_until(lambda: fault.armed, 5)
     feed(msgs[600:900])
-    assert ros.spin_until(lambda: len(out) > 100, 5)
+    assert ros.spin_until(lambda: len(out) > 100, 5) and fault.core._t > 0.2   # armed: estimating
     fcu.publish(FcuState(connected=False, armed=False, mode="", imu_rate_hz=0.0))   # a link glitch ...
     ros.spin_for(0.2)
     assert fault.armed                                 # ... is not a disarm (nor, after it, a new arming)
     feed(msgs[900:1200])
     fcu.publish(FcuState(connected=True, armed=False, mode="OFFBOARD", imu_rate_hz=400.0))
     assert ros.spin_until(lambda: not fault.armed, 5)
-    n = len(out)
+    n, t_core, held = len(out), fault.core._t, list(out[-1].health)
     feed(msgs[1200:])
-    ros.spin_for(0.2)
-    assert len(out) == n                               # disarmed again: paused
+    assert ros.spin_until(lambda: len(out) >= n + n_imu(msgs[1200:]), 5)
+    assert fault.core._t == t_core and all(list(m.health) == held for m in out[n:])   # disarmed again: paused
 
 
 def test_the_monitor_holds_on_the_ground_and_starts_afresh_at_lift_off(ros):

@@ -34,7 +34,11 @@ from . import ROOT
 
 FLIGHT_TOPICS = {"/imu": 400, "/odometry": 400, "/motor_health": 400, "/motor_commands": 100,
                  "/control/wrench": 100, "/mocap/pose": 100, "/nmpc/stats": 100}
-CHAIN = ("/imu", "/odometry", "/control/wrench", "/motor_commands", "emulator/setpoint_received")
+# the chain's end is the command on the wire: the MAVLink node's send (on the vehicle the UART is the
+# PixRacer's; ~0.6 ms for SET_ACTUATOR_CONTROL_TARGET at 921600 baud). The emulator's receive, one step
+# later, also holds the simulator process's wake-up at its lower priority, which a real FCU does not add
+CHAIN = ("/imu", "/odometry", "/control/wrench", "/motor_commands", "mavlink/setpoint_sent",
+         "emulator/setpoint_received")
 ONBOARD = {"onboard", "link", "estimation", "control", "ground", "record"}
 
 VARIANTS = {
@@ -224,11 +228,12 @@ def bench(name: str = "graph", quick: bool = False) -> dict:
     ratios = {}
     if rt.get("cpu_cores_onboard") and base.get("cpu_cores_onboard"):
         ratios["cpu_onboard_baseline_over_realtime"] = round(base["cpu_cores_onboard"] / rt["cpu_cores_onboard"], 2)
-    a = (rt.get("latency_from_imu_sample") or {}).get("emulator/setpoint_received", {})
-    b = (base.get("latency_from_imu_sample") or {}).get("emulator/setpoint_received", {})
-    if a.get("median_ms") and b.get("median_ms"):
-        ratios["imu_to_wire_median_baseline_over_realtime"] = round(b["median_ms"] / a["median_ms"], 2)
-        ratios["imu_to_wire_p99_baseline_over_realtime"] = round(b["p99_ms"] / a["p99_ms"], 2)
+    for key, stage in (("imu_to_wire", "mavlink/setpoint_sent"), ("imu_to_flight_controller", "emulator/setpoint_received")):
+        a = (rt.get("latency_from_imu_sample") or {}).get(stage, {})
+        b = (base.get("latency_from_imu_sample") or {}).get(stage, {})
+        if a.get("median_ms") and b.get("median_ms"):
+            ratios[f"{key}_median_baseline_over_realtime"] = round(b["median_ms"] / a["median_ms"], 2)
+            ratios[f"{key}_p99_baseline_over_realtime"] = round(b["p99_ms"] / a["p99_ms"], 2)
     res["ratios"] = ratios
     return res
 

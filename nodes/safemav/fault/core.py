@@ -655,7 +655,7 @@ class HealthEkf:
         if self._last is None:
             return self._estimate([])
         from dataclasses import replace
-        return replace(self._last, newly_failed=[], isolation=None)
+        return replace(self._last, newly_failed=[], isolation=None, rejected=False)
 
     def _estimate(self, new, h=None, sig=None) -> HealthEstimate:
         p = self.params

@@ -145,10 +145,13 @@ class FaultNode(SafemavNode):
             return
         dt, self.t_last = t - self.t_last, t
         f_ref, t_ref = self._command_at(t)
-        if t - t_ref > self.p.command_timeout_s or not np.any(np.abs(f_ref) > 0):
-            return                      # motors not commanded (on the ground / disarmed): nothing to learn
-        if self.p.require_armed and not self.armed:
-            return                      # disarmed: the motors are stopped whatever f_r says
+        # motors not commanded (on the ground / disarmed), or disarmed (the motors are stopped whatever f_r
+        # says): nothing to learn. The estimate as it stands is still published at the IMU rate, so that a
+        # ground station tells "disarmed, held" from "the monitor is gone" (issue 18: /motor_health at 400 Hz)
+        if (t - t_ref > self.p.command_timeout_s or not np.any(np.abs(f_ref) > 0)
+                or (self.p.require_armed and not self.armed)):
+            self._publish(m, self.core.current())
+            return
         f_ref = deliverable(f_ref, self.p.vehicle.propulsion, self.voltage, self.caps)   # a sagging battery caps them
         # behind the vehicle (the sample is older than hold_when_behind_s on the graph clock when it is taken):
         # commands and IMU are paired with tens of ms of timing error and the control is degraded: no motor is
@@ -181,6 +184,9 @@ class FaultNode(SafemavNode):
             self.diag.event(ERROR, f"motor {i + 1} failed: {why}")
         if est.isolation is not None and not est.newly_failed:
             self.diag.count("isolation_no_failure")   # the no-failure model won: a false alarm avoided
+        self._publish(m, est)
+
+    def _publish(self, m: Imu, est) -> None:
         msg = self.msg
         msg.header.stamp = m.header.stamp
         msg.health = [float(x) for x in est.L]

@@ -67,7 +67,7 @@ from safemav_interfaces.srv import Arm
 from sensor_msgs.msg import BatteryState, Imu
 from std_srvs.srv import SetBool
 
-from safemav.common import topics
+from safemav.common import topics, trace
 from safemav.common.grid import StampGrid
 from safemav.common.rosnode import (ERROR, OK, QOS_LATCHED, QOS_STREAM, WARN, SafemavNode, run_node,
                                     stamp_to_s, s_to_stamp)
@@ -525,6 +525,8 @@ class MavlinkNode(SafemavNode):
         if ok:
             self._t_last_setpoint_tx = now
             self.diag.count("setpoints_sent")
+            if t_us > 0:                     # the command leaves the onboard computer (bench graph's chain end)
+                trace.record("mavlink/setpoint_sent", t_us * 1000)
         else:
             self.diag.count("setpoints_not_sent")
         self.diag.set("voltage_source", "measured" if measured else "nominal")
