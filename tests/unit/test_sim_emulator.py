@@ -1,4 +1,4 @@
-"""PixRacer emulator: frames, PX4 offboard rules, lockstep, pass-through, robustness, hover."""
+"""PixRacer emulator: PX4 offboard rules, lockstep, pass-through, robustness, hover."""
 from __future__ import annotations
 
 import dataclasses
@@ -15,32 +15,9 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from safemav.common import quat  # noqa: E402
 from safemav.sim.core import Plant  # noqa: E402
-from safemav.sim.emulator import (EmulatorParams, Px4Emulator, enu_to_ned, q_enu_flu_to_ned_frd,  # noqa: E402
-                                  q_ned_frd_to_enu_flu)
+from safemav.common.frames import enu_to_ned, q_enu_flu_to_ned_frd  # noqa: E402
+from safemav.sim.emulator import EmulatorParams, Px4Emulator  # noqa: E402
 from safemav.sim.px4 import MAIN_AUTO, MAIN_OFFBOARD, MAIN_POSCTL, SUB_LAND  # noqa: E402
-
-
-# ---------------------------------------------------------------- frames
-
-def test_frame_conversions():
-    # ENU/FLU identity = nose east: NED yaw +90 deg, level
-    q = q_enu_flu_to_ned_frd(np.array([0, 0, 0, 1.0]))
-    r, p, y = quat.to_euler(q)
-    assert abs(r) < 1e-12 and abs(p) < 1e-12 and y == pytest.approx(math.pi / 2)
-    rng = np.random.default_rng(0)
-    for _ in range(50):
-        q = quat.normalize(rng.normal(size=4))
-        q_nf = q_enu_flu_to_ned_frd(q)
-        back = q_ned_frd_to_enu_flu(q_nf)
-        assert min(np.abs(back - q).max(), np.abs(back + q).max()) < 1e-12
-        # a body vector maps consistently: C_NF (FRD v) = NED (C_EF v)
-        v = rng.normal(size=3)
-        lhs = quat.to_matrix(q_nf) @ (v * [1, -1, -1])
-        rhs = enu_to_ned(quat.to_matrix(q) @ v)
-        np.testing.assert_allclose(lhs, rhs, atol=1e-12)
-    # positive ENU yaw (CCW from above) is negative NED yaw change
-    y1 = quat.to_euler(q_enu_flu_to_ned_frd(quat.from_yaw(0.3)))[2]
-    assert y1 == pytest.approx(math.pi / 2 - 0.3)
 
 
 # ---------------------------------------------------------------- a raw MAVLink client

@@ -22,7 +22,8 @@ import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from safemav.sim.core import Plant  # noqa: E402
-from safemav.sim.emulator import EmulatorParams, Px4Emulator, q_enu_flu_to_ned_frd  # noqa: E402
+from safemav.common.frames import q_enu_flu_to_ned_frd  # noqa: E402
+from safemav.sim.emulator import EmulatorParams, Px4Emulator  # noqa: E402
 
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 

@@ -25,16 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
+from safemav.common import quat
+
 SUMMARY_KEYS = ["writing_text", "contact_s", "ee_max_abs_mm", "ee_p95_abs_mm", "mav_max_abs_mm",
                 "force_max_abs_err_n", "force_rmse_n", "contact_lost_fraction", "visual_mean_mm", "visual_p95_mm",
                 "visual_max_mm", "visual_coverage"]
-
-
-def _quat_matrix(q):
-    x, y, z, w = q / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
 def _at(t_query, t, values, tol: float = 0.006):
@@ -118,7 +113,7 @@ def _frame(series):
     s = series.get("surface")
     if s is None or len(s) == 0:
         return None
-    return _quat_matrix(s[-1, 4:8]), s[-1, 1:4]
+    return quat.to_matrix_rows(s[-1, 4:8], normalise=True), s[-1, 1:4]
 
 
 def _contact_window(series):

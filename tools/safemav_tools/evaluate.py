@@ -39,15 +39,11 @@ def tracking(series, t0: float = -np.inf, t1: float = np.inf) -> dict:
     rr = _interp_rows(gt[m, 0], ref[:, 0], ref[:, 1:4])
     e = r - rr
     n = np.linalg.norm(e, axis=1)
-    yaw_err = np.array([abs(_wrap(quat.yaw(a) - quat.yaw(b))) for a, b in
+    yaw_err = np.array([abs(quat.wrap_pi(quat.yaw(a) - quat.yaw(b))) for a, b in
                         zip(gt[m, 4:8], _interp_rows(gt[m, 0], ref[:, 0], ref[:, 4:8]))])
     return {"position_rmse_m": float(np.sqrt(np.mean(n ** 2))), "position_max_err_m": float(n.max()),
             "rmse_xyz_m": [float(x) for x in np.sqrt(np.mean(e ** 2, axis=0))],
             "yaw_rmse_deg": float(np.degrees(np.sqrt(np.mean(yaw_err ** 2))))}
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def solver(series, key: str) -> dict:
@@ -91,7 +87,7 @@ def fault(series, sc: dict) -> dict:
             post, rr = post[:low[0]], rr[:low[0]]
         out["ground_contact_after_failure"] = bool(len(post) and post[:, 3].min() < 0.15 and z_f > 0.5)
         ok = (np.linalg.norm(post[:, 1:4] - rr[:, :3], axis=1) < 0.2) & \
-             (np.array([abs(_wrap(quat.yaw(a) - quat.yaw(b))) for a, b in zip(post[:, 4:8], rr[:, 3:7])]) < math.radians(15))
+             (np.array([abs(quat.wrap_pi(quat.yaw(a) - quat.yaw(b))) for a, b in zip(post[:, 4:8], rr[:, 3:7])]) < math.radians(15))
         rec_t = None
         win = 100  # 1 s at 100 Hz
         for i in range(0, max(0, len(ok) - win)):
@@ -172,7 +168,7 @@ def step(series, sc: dict) -> dict:
     if len(post) < 10:
         return {}
     pe = np.linalg.norm(post[:, 1:4] - goal, axis=1)
-    ye = np.array([abs(_wrap(quat.yaw(q) - goal_yaw)) for q in post[:, 4:8]])
+    ye = np.array([abs(quat.wrap_pi(quat.yaw(q) - goal_yaw)) for q in post[:, 4:8]])
     inside = (pe < 0.10) & (ye < math.radians(10))
     settle = None
     for i in range(len(inside)):

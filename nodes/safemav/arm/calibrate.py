@@ -31,16 +31,6 @@ from safemav.common import quat
 
 # ------------------------------------------------------------------ helpers
 
-def _quat_rows_to_matrices(q: np.ndarray) -> np.ndarray:
-    q = np.asarray(q, dtype=float)
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=1)], axis=1)
-
-
 def kabsch(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(C, t) minimising Σ ‖C P_i + t − Q_i‖² over SE(3) (P, Q: (N, 3), N ≥ 3 non-collinear)."""
     P, Q = np.asarray(P, dtype=float), np.asarray(Q, dtype=float)
@@ -102,7 +92,7 @@ def calibrate_arm(r_WB, q_WB, r_WE, r_AE) -> ArmCalibration:
     if ok.sum() < 3:
         raise ValueError("need at least 3 valid samples")
     r_WB, q_WB, r_WE, r_AE = r_WB[ok], q_WB[ok], r_WE[ok], r_AE[ok]
-    C_WB = _quat_rows_to_matrices(q_WB)
+    C_WB = quat.to_matrix_rows(q_WB, normalise=True)
     r_BE = np.einsum("nji,nj->ni", C_WB, r_WE - r_WB)          # C_WBᵀ (r_WE − r_WB)
     C, t = kabsch(r_AE, r_BE)
     res = np.einsum("nij,nj->ni", C_WB, r_AE @ C.T + t) + r_WB - r_WE

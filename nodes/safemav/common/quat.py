@@ -152,3 +152,81 @@ def omega_matrix(w: np.ndarray) -> np.ndarray:
         [wy, -wx, 0.0, wz],
         [-wx, -wy, -wz, 0.0],
     ])
+
+
+# ------------------------------------------------------------------ angles
+
+def wrap_pi(a: float) -> float:
+    """An angle [rad] into [-pi, pi) (scalars: math, a few hundred ns; arrays: :func:`wrap_pi_rows`)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def wrap_pi_rows(a) -> np.ndarray:
+    """Angles [rad] (any shape) into [-pi, pi)."""
+    return (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+# ------------------------------------------------------------------ rows: the same maps over (..., 4) arrays
+# Vectorised forms for whole recordings, horizons and synthetic flights; each equals its single-quaternion
+# form above row by row (tests/unit/test_quat.py).
+
+def multiply_rows(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """p ⊗ q over the last axis (both (..., 4), [x, y, z, w]; broadcast)."""
+    px, py, pz, pw = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
+    qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([pw * qx + px * qw + py * qz - pz * qy, pw * qy - px * qz + py * qw + pz * qx,
+                     pw * qz + px * qy - py * qx + pz * qw, pw * qw - px * qx - py * qy - pz * qz], axis=-1)
+
+
+def conjugate_rows(q: np.ndarray) -> np.ndarray:
+    return np.asarray(q, dtype=float) * np.array([-1.0, -1.0, -1.0, 1.0])
+
+
+def to_matrix_rows(q: np.ndarray, normalise: bool = False) -> np.ndarray:
+    """(..., 4) → (..., 3, 3) rotation matrices C_AB (``normalise``: of q / |q|, for recorded quaternions)."""
+    q = np.asarray(q, dtype=float)
+    if normalise:
+        q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def exp_rows(theta: np.ndarray) -> np.ndarray:
+    """(..., 3) rotation vectors [rad] → (..., 4) unit quaternions."""
+    th = np.asarray(theta, dtype=float)
+    a = np.linalg.norm(th, axis=-1, keepdims=True)
+    s = np.where(a > 1e-12, np.sin(0.5 * a) / np.where(a > 1e-12, a, 1.0), 0.5)
+    q = np.concatenate([th * s, np.cos(0.5 * a)], axis=-1)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def log_rows(q: np.ndarray) -> np.ndarray:
+    """(..., 4) unit quaternions → (..., 3) rotation vectors [rad] (the short way: w >= 0 first)."""
+    q = np.asarray(q, dtype=float)
+    q = np.where(q[..., 3:4] < 0, -q, q)
+    v = q[..., :3]
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    f = np.where(n > 1e-12, 2.0 * np.arctan2(n, q[..., 3:4]) / np.where(n > 1e-12, n, 1.0), 2.0)
+    return v * f
+
+
+def from_euler_rows(roll, pitch, yaw_) -> np.ndarray:
+    """ZYX Euler angles [rad] (broadcast) → (..., 4)."""
+    cr, sr = np.cos(np.asarray(roll) / 2), np.sin(np.asarray(roll) / 2)
+    cp, sp = np.cos(np.asarray(pitch) / 2), np.sin(np.asarray(pitch) / 2)
+    cy, sy = np.cos(np.asarray(yaw_) / 2), np.sin(np.asarray(yaw_) / 2)
+    return np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=-1)
+
+
+def to_euler_rows(q: np.ndarray) -> np.ndarray:
+    """(N, 4) (or one quaternion) → (N, 3) roll, pitch, yaw [rad] (ZYX)."""
+    q = np.asarray(q, dtype=float).reshape(-1, 4)
+    x, y, z, w = q.T
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw_ = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw_], axis=1)

@@ -18,49 +18,9 @@ from safemav.common import quat
 from .params import EstimationParams
 
 
-# ---------------------------------------------------------------- vectorised quaternion helpers
-def q_from_euler(roll, pitch, yaw):
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=-1)
-
-
-def q_mul(p, q):
-    px, py, pz, pw = np.moveaxis(p, -1, 0)
-    qx, qy, qz, qw = np.moveaxis(q, -1, 0)
-    return np.stack([pw * qx + px * qw + py * qz - pz * qy, pw * qy - px * qz + py * qw + pz * qx,
-                     pw * qz + px * qy - py * qx + pz * qw, pw * qw - px * qx - py * qy - pz * qz],
-                    axis=-1)
-
-
-def q_exp(th):
-    th = np.asarray(th, dtype=float)
-    a = np.linalg.norm(th, axis=-1, keepdims=True)
-    s = np.where(a > 1e-12, np.sin(0.5 * a) / np.where(a > 1e-12, a, 1.0), 0.5)
-    q = np.concatenate([th * s, np.cos(0.5 * a)], axis=-1)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
-def q_log(q):
-    q = np.where(q[..., 3:4] < 0, -q, q)
-    v = q[..., :3]
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    f = np.where(n > 1e-12, 2.0 * np.arctan2(n, q[..., 3:4]) / np.where(n > 1e-12, n, 1.0), 2.0)
-    return v * f
-
-
-def q_conj(q):
-    return q * np.array([-1.0, -1.0, -1.0, 1.0])
-
-
-def q_to_matrix(q):
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+# vectorised quaternion helpers: safemav.common.quat's row forms
+q_from_euler, q_mul, q_exp, q_log = quat.from_euler_rows, quat.multiply_rows, quat.exp_rows, quat.log_rows
+q_conj, q_to_matrix = quat.conjugate_rows, quat.to_matrix_rows
 
 
 # ---------------------------------------------------------------- analytic trajectory

@@ -2,8 +2,9 @@
 link/command/setpoint state machines.  No rclpy, no clock, no threads: every function takes
 plain arrays and the current time as arguments.
 
-Frames: the graph uses ENU (world W) and FLU (body B); PX4 uses NED and FRD.  The conversions
-here are the only place the two meet.
+Frames: the graph uses ENU (world W) and FLU (body B); PX4 uses NED and FRD.  The conversions are
+``safemav.common.frames`` (shared with the px4_dds link and the emulator); here only MAVLink's
+[w, x, y, z] quaternion order is added.
 
 Output models (thesis):
 
@@ -22,7 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from safemav.common import frames as F
 from safemav.common import quat as Q
+from safemav.common.frames import enu_to_ned, flu_to_frd, frd_to_flu, ned_to_enu  # noqa: F401 (the link's API)
 from safemav.common.params import param, section
 from safemav.common.vehicle import N_MOTORS, Propulsion, Vehicle
 
@@ -64,10 +67,6 @@ PX4_HEXA_X_ORDER = (2, 1, 5, 3, 0, 4)
 UINT16_MAX = 65535
 INT16_MAX = 32767
 
-# q_EN: rotation taking NED coordinates to ENU (C = [[0,1,0],[1,0,0],[0,0,-1]]), [x, y, z, w]
-_Q_ENU_NED = np.array([math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0])
-# q_FRD_FLU: rotation by pi about x (C = diag(1, -1, -1))
-_Q_FRD_FLU = np.array([1.0, 0.0, 0.0, 0.0])
 
 
 # --------------------------------------------------------------------------------- parameters
@@ -200,41 +199,18 @@ def parse_url(url: str) -> tuple[str, str, int | None]:
 
 # --------------------------------------------------------------------------------- frames
 
-def frd_to_flu(v) -> np.ndarray:
-    """Body vector FRD → FLU (also FLU → FRD: the map is its own inverse)."""
-    v = np.asarray(v, dtype=float)
-    return np.array([v[0], -v[1], -v[2]])
-
-
-flu_to_frd = frd_to_flu
-
-
-def ned_to_enu(v) -> np.ndarray:
-    """World vector NED → ENU (its own inverse)."""
-    v = np.asarray(v, dtype=float)
-    return np.array([v[1], v[0], -v[2]])
-
-
-enu_to_ned = ned_to_enu
-
-
 def q_enu_flu_from_px4(q_wxyz) -> np.ndarray:
     """PX4 attitude q_NED_FRD as MAVLink sends it ([w, x, y, z]) → q_WB (ENU/FLU) as [x, y, z, w].
 
     Raises ValueError for a non-finite or (near) zero quaternion; any other norm is normalised.
     """
     q = np.asarray(q_wxyz, dtype=float)
-    q_nf = Q.normalize(np.array([q[1], q[2], q[3], q[0]]))
-    q = Q.multiply(Q.multiply(_Q_ENU_NED, q_nf), _Q_FRD_FLU)
-    return q if q[3] >= 0 else -q
+    return F.q_ned_frd_to_enu_flu(Q.normalize(np.array([q[1], q[2], q[3], q[0]])))
 
 
 def px4_q_from_enu_flu(q_xyzw) -> list[float]:
     """q_WB (ENU/FLU, [x, y, z, w]) → PX4 q_NED_FRD as MAVLink wants it ([w, x, y, z])."""
-    q_wb = Q.normalize(np.asarray(q_xyzw, dtype=float))
-    q = Q.multiply(Q.multiply(Q.conjugate(_Q_ENU_NED), q_wb), Q.conjugate(_Q_FRD_FLU))
-    if q[3] < 0:
-        q = -q
+    q = F.q_enu_flu_to_ned_frd(Q.normalize(np.asarray(q_xyzw, dtype=float)))
     return [float(q[3]), float(q[0]), float(q[1]), float(q[2])]
 
 

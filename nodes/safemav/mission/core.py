@@ -21,7 +21,7 @@ from safemav.common.vehicle import Vehicle
 
 from safemav.tracking.landing import LandingParams
 
-from .trajectory import Segment, Shifted, Trajectory, polyline_path, waypoint_trajectory, wavy_print_path, wrap
+from .trajectory import Segment, Shifted, Trajectory, polyline_path, waypoint_trajectory, wavy_print_path
 
 IDLE, ARMING, TAKEOFF, WAYPOINT, HOLD, LAND, LANDED, ABORT = (
     "Idle", "Arming", "TakeOff", "Waypoint", "Hold", "Land", "Landed", "Abort")

@@ -7,9 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
-def wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+from safemav.common.quat import wrap_pi
 
 
 @dataclass
@@ -31,7 +29,7 @@ class Segment:
         d = self.p1 - self.p0
         self.length = float(np.linalg.norm(d))
         self.dir = d / self.length if self.length > 1e-9 else np.zeros(3)
-        self.dyaw = wrap(self.yaw1 - self.yaw0)
+        self.dyaw = wrap_pi(self.yaw1 - self.yaw0)
         L, v, a = self.length, self.v_max, self.a_max
         if self.step or L < 1e-9:
             self.t_acc, self.t_cruise, self.v_peak = 0.0, 0.0, 0.0
@@ -73,7 +71,7 @@ class Segment:
             yaw_rate = 0.0
         else:
             frac_t = min(max(tau, 0.0) * self.yaw_rate, abs(self.dyaw))
-            yaw = wrap(self.yaw0 + math.copysign(frac_t, self.dyaw))
+            yaw = wrap_pi(self.yaw0 + math.copysign(frac_t, self.dyaw))
             yaw_rate = math.copysign(self.yaw_rate, self.dyaw) if 0 < tau and frac_t < abs(self.dyaw) else 0.0
         return p, self.dir * v, self.dir * acc, yaw, yaw_rate
 

@@ -91,10 +91,6 @@ class MpcOutput:
         return self.status == OK
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 def _finite(*arrays) -> bool:
     for a in arrays:
         if a is not None and not np.all(np.isfinite(a)):
@@ -392,7 +388,7 @@ class LinearMpc:
         if volt is None or not (isinstance(volt, (int, float, np.floating)) and math.isfinite(volt)
                                 and volt > 0):
             volt = p.thrust.nominal_voltage_v
-        yaw_rate_cmd = yaw_rate_ref + p.yaw_rate_gain * _wrap(yaw_ref0 - yaw)
+        yaw_rate_cmd = yaw_rate_ref + p.yaw_rate_gain * quat.wrap_pi(yaw_ref0 - yaw)
         slack_max = float(info[3])
         return MpcOutput(q_WB_cmd=q_cmd, roll_cmd_rad=rc, pitch_cmd_rad=pc, yaw_cmd_rad=yc,
                          yaw_rate_cmd_rps=float(yaw_rate_cmd), thrust_n=thrust,

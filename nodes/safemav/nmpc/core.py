@@ -64,13 +64,6 @@ def ca_vec(q):
 
 # ------------------------------------------------------------------ references and solutions
 
-def _qmul_rows(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    px, py, pz, pw = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
-    qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([pw * qx + px * qw + py * qz - pz * qy, pw * qy - px * qz + py * qw + pz * qx,
-                     pw * qz + px * qy - py * qx + pz * qw, pw * qw - px * qx - py * qy - pz * qz], axis=-1)
-
-
 def tilt_for_force(q: np.ndarray, T: np.ndarray, f_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Orientations (K, 4) and thrusts (K,) that produce T z_B(q) - f_W: the thrust vector that balances
     an external force f_W (N, world) too. Each q is turned by the smallest rotation (about z_B x n) that
@@ -119,7 +112,7 @@ def limit_lead(q0: np.ndarray, q_ref: np.ndarray, max_lead_rad: float) -> np.nda
     if np.min(np.abs(q_ref @ q0)) >= math.cos(0.5 * max_lead_rad):
         return q_ref
     q0c = np.array([-q0[0], -q0[1], -q0[2], q0[3]])
-    d = _qmul_rows(np.broadcast_to(q0c, q_ref.shape), q_ref)
+    d = quat.multiply_rows(np.broadcast_to(q0c, q_ref.shape), q_ref)
     d = np.where(d[:, 3:4] < 0, -d, d)
     n = np.linalg.norm(d[:, :3], axis=1)
     ang = 2.0 * np.arctan2(n, d[:, 3])
@@ -130,7 +123,7 @@ def limit_lead(q0: np.ndarray, q_ref: np.ndarray, max_lead_rad: float) -> np.nda
     axis = d[over, :3] / n[over, None]
     h = 0.5 * max_lead_rad
     dl = np.concatenate([axis * math.sin(h), np.full((axis.shape[0], 1), math.cos(h))], axis=1)
-    out[over] = _qmul_rows(np.broadcast_to(q0, dl.shape), dl)
+    out[over] = quat.multiply_rows(np.broadcast_to(q0, dl.shape), dl)
     return out
 
 

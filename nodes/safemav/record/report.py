@@ -20,24 +20,16 @@ from pathlib import Path
 
 import numpy as np
 
+from safemav.common import quat
+
 from .series import load_series
 
 TOPICS = ("/odometry", "/ground_truth/odometry", "/reference", "/nmpc/predicted_path", "/motor_health",
           "/motor_commands", "/nmpc/stats", "/allocation/stats", "/mpc/stats", "/mission/state")
 
 
-def euler_zyx(q: np.ndarray) -> np.ndarray:
-    """(N,4) xyzw quaternions → (N,3) roll, pitch, yaw [rad] (ZYX)."""
-    q = np.asarray(q, dtype=float).reshape(-1, 4)
-    x, y, z, w = q.T
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.stack([roll, pitch, yaw], axis=1)
-
-
-def wrap(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+euler_zyx = quat.to_euler_rows          # (N,4) xyzw → (N,3) roll, pitch, yaw [rad] (ZYX)
+wrap = quat.wrap_pi_rows
 
 
 def hold_previous(t_ref: np.ndarray, values: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

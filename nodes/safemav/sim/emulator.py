@@ -51,37 +51,14 @@ import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from safemav.common import quat, trace  # noqa: E402
+from safemav.common.frames import FLU_FRD as _FRD  # noqa: E402  (ENU/FLU <-> NED/FRD: the one frames layer)
+from safemav.common.frames import enu_to_ned, ned_to_enu, q_enu_flu_to_ned_frd, q_ned_frd_to_enu_flu  # noqa: E402
 from safemav.common.params import param, section  # noqa: E402
 
 from .core import BatteryState, MocapSample, Periodic, Plant, PlantState  # noqa: E402
 from .px4_attitude import Px4Attitude  # noqa: E402
 from .px4 import (FORCE_MAGIC, MAIN_AUTO, MAIN_OFFBOARD, MODES, SUB_LAND, FlightStack,  # noqa: E402
                   Px4Params, Setpoint)
-
-# ENU/FLU <-> NED/FRD: C_NE maps ENU vectors to NED, C_FLU_FRD flips y and z
-_C_NE = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
-_FRD = np.array([1.0, -1.0, -1.0])
-_Q_NE = np.array([math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0])     # q of C_NE, [x, y, z, w]
-_Q_BF = np.array([1.0, 0.0, 0.0, 0.0])                           # FLU <- FRD (pi about x)
-
-
-def enu_to_ned(v) -> np.ndarray:
-    v = np.asarray(v, dtype=float)
-    return np.array([v[1], v[0], -v[2]])
-
-
-ned_to_enu = enu_to_ned   # the map is its own inverse
-
-
-def q_enu_flu_to_ned_frd(q_WB: np.ndarray) -> np.ndarray:
-    """[x, y, z, w] q_NED_FRD of q_ENU_FLU."""
-    q = quat.multiply(quat.multiply(_Q_NE, q_WB), _Q_BF)
-    return q if q[3] >= 0 else -q
-
-
-def q_ned_frd_to_enu_flu(q_NF: np.ndarray) -> np.ndarray:
-    q = quat.multiply(quat.multiply(quat.conjugate(_Q_NE), q_NF), quat.conjugate(_Q_BF))
-    return q if q[3] >= 0 else -q
 
 
 @dataclass(frozen=True)

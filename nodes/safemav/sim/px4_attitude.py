@@ -44,10 +44,6 @@ class Px4AttitudeParams:
                                      "vision velocity; here the plant's) from the accelerometer")
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 class Px4Attitude:
     """Pure: call :meth:`update` with dt and the sensor readings; read ``q_WB`` and ``w_B``."""
 
@@ -78,7 +74,7 @@ class Px4Attitude:
             corr += p.w_acc * np.array([fn[1] * k[2] - fn[2] * k[1], fn[2] * k[0] - fn[0] * k[2],
                                         fn[0] * k[1] - fn[1] * k[0]])
         if p.w_ext_hdg > 0 and yaw_ext is not None:
-            corr += p.w_ext_hdg * _wrap(yaw_ext - quat.yaw(q)) * C[2, :]
+            corr += p.w_ext_hdg * quat.wrap_pi(yaw_ext - quat.yaw(q)) * C[2, :]
         if p.w_gyro_bias > 0:
             self.bias_B = np.clip(self.bias_B + p.w_gyro_bias * corr * dt, -p.bias_max, p.bias_max)
         rates = np.asarray(gyro_B, dtype=float) + self.bias_B

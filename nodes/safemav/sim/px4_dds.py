@@ -49,6 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from safemav.common.frames import FLU_FRD as _FRD, enu_to_ned, q_enu_flu_to_ned_frd, q_ned_frd_to_enu_flu
 from safemav.common.params import param
 
 from .px4 import MAIN_ACRO, MAIN_ALTCTL, MAIN_AUTO, MAIN_MANUAL, MAIN_OFFBOARD, MAIN_POSCTL, MAIN_STABILIZED, \
@@ -61,7 +62,6 @@ NAV_STATE = {(MAIN_MANUAL, 0): 0, (MAIN_ALTCTL, 0): 1, (MAIN_POSCTL, 0): 2, (MAI
 ARMING_STATE_DISARMED, ARMING_STATE_ARMED = 1, 2
 VEHICLE_TYPE_ROTARY_WING = 1
 MAV_TYPE_HEXAROTOR = 13
-_FRD = np.array([1.0, -1.0, -1.0])      # FLU <-> FRD (flip y, z)
 _CONTROL_FLAGS = ("position", "velocity", "acceleration", "attitude", "body_rate", "thrust_and_torque",
                   "direct_actuator")
 # the OffboardControlMode flag that selects each setpoint kind this vehicle follows (the highest set flag
@@ -238,7 +238,6 @@ class Px4DdsFace:
         self._count("vehicle_status")
 
     def _q_ned_frd(self):
-        from .emulator import q_enu_flu_to_ned_frd
         q = q_enu_flu_to_ned_frd(self.emu.plant.state.q_WB)     # [x, y, z, w]
         return [float(q[3]), float(q[0]), float(q[1]), float(q[2])]
 
@@ -250,7 +249,6 @@ class Px4DdsFace:
         self._count("vehicle_attitude")
 
     def _send_odometry(self, t: float) -> None:
-        from .emulator import enu_to_ned
         st = self.emu.plant.state
         O = self.M["VehicleOdometry"]
         nan3 = [math.nan] * 3
@@ -361,7 +359,6 @@ class Px4DdsFace:
         self._wrench("torque", m)
 
     def _on_vehicle_attitude_setpoint(self, m) -> None:
-        from .emulator import q_ned_frd_to_enu_flu
         qw, qx, qy, qz = (float(x) for x in m.q_d)
         q = np.array([qx, qy, qz, qw])
         n = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else math.nan

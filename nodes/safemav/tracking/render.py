@@ -288,15 +288,11 @@ def target_state(t: float, seed: int = 0, vp: VehicleParams | None = None) -> di
     yaw = math.atan2(v[1], v[0]) if np.linalg.norm(v[:2]) > 1e-6 else 0.0
     vm = (r0 - _pos(t - 2 * h, seed, vp)) / h
     vp2 = (_pos(t + 2 * h, seed, vp) - r0) / h
-    yaw_rate = _wrap(math.atan2(vp2[1], vp2[0]) - math.atan2(vm[1], vm[0])) / (3 * h)
+    yaw_rate = quat.wrap_pi(math.atan2(vp2[1], vp2[0]) - math.atan2(vm[1], vm[0])) / (3 * h)
     roll = vp.tilt_rad * math.sin(2.3 * t + seed)
     pitch = vp.tilt_rad * math.sin(1.7 * t + 2 * seed)
     q = quat.from_euler(roll, pitch, yaw)
     return {"r_WT": r0, "v_WT": v, "q_WT": q, "yaw": yaw, "yaw_rate": yaw_rate}
-
-
-def _wrap(a):
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def _T(C, r):
