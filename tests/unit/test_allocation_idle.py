@@ -2,7 +2,7 @@
 import numpy as np
 
 from safemav.allocation.core import Allocator
-from safemav.allocation.node import AllocationNodeParams, with_idle
+from safemav.allocation.params import AllocationNodeParams, with_idle
 from safemav.common import params as P
 
 

@@ -14,7 +14,7 @@ from safemav.common import params as PR
 from safemav.nmpc import closedloop as CL
 from safemav.nmpc.core import Nmpc, tilt_for_force
 from safemav.nmpc.disturbance import DisturbanceObserver, DisturbanceParams
-from safemav.nmpc.node import NmpcNodeParams
+from safemav.nmpc.params import NmpcNodeParams
 from safemav.common.vehicle import G
 
 from pathlib import Path

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass
 
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
@@ -18,31 +17,12 @@ from nav_msgs.msg import Odometry
 from safemav_interfaces.msg import MotorCommands, MotorHealth, SolverStats
 
 from safemav.common import topics as T
-from safemav.common.params import param, section
 from safemav.common.rosconv import odometry_to_state
 from safemav.common.rosnode import ERROR, OK, QOS_STREAM, WARN, SafemavNode, finite, run_node, stamp_to_s
-from safemav.recovery.policy import RecoveryParams, RecoveryPolicy, apply_allocation
+from safemav.recovery.policy import RecoveryPolicy, apply_allocation
 
-from .core import AllocationParams, Allocator
-
-
-@dataclass(frozen=True)
-class AllocationNodeParams(AllocationParams):
-    follow_health: bool = param(True, doc="apply failures declared on /motor_health")
-    deadline_ms: float = param(1.0, gt=0, hi=100, unit="ms")
-    idle_thrust_n: float = param(0.0, lo=0, hi=2.0, unit="N", assumed=True,
-                                 doc="healthy flight: no motor is commanded below this (ESC idle, as PX4's "
-                                     "idle throttle), so no rotor stalls and restarts slowly; dropped on a "
-                                     "failure (the opposite motor must pass through zero)")
-    recovery: RecoveryParams = section(RecoveryParams)
-
-
-def with_idle(p: AllocationNodeParams) -> AllocationNodeParams:
-    """The healthy-flight parameters: positive thrust bounded below by the idle thrust."""
-    if p.idle_thrust_n <= 0:
-        return p
-    prop = dataclasses.replace(p.vehicle.propulsion, f_min_pos=max(p.vehicle.propulsion.f_min_pos, p.idle_thrust_n))
-    return dataclasses.replace(p, vehicle=dataclasses.replace(p.vehicle, propulsion=prop))
+from .core import Allocator
+from .params import AllocationNodeParams, with_idle
 
 
 class AllocationNode(SafemavNode):

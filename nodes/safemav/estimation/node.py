@@ -5,7 +5,6 @@ Status changes (init → ok → degraded → lost) are /diagnostics events.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -15,23 +14,13 @@ from std_msgs.msg import Header
 
 from safemav.common import topics as T
 from safemav.common import trace
-from safemav.common.params import param
 from safemav.common.rosconv import fill_odometry
 from safemav.common.rosnode import ERROR, OK, QOS_STREAM, WARN, SafemavNode, run_node, stamp_to_s
 
 from .core import Eskf, warmup
-from .params import EstimationParams
+from .params import EstimationNodeParams
 
 LEVEL = {"ok": OK, "init": WARN, "degraded": WARN, "lost": ERROR}
-
-
-@dataclass(frozen=True)
-class EstimationNodeParams(EstimationParams):
-    publish_every: int = param(1, lo=1, hi=100, doc="publish /odometry every n-th IMU sample (1 = IMU rate)")
-    pose_topic: str = param(T.MOCAP_POSE)
-    lockstep_echo: bool = param(False, doc="simulation in lockstep only: after each pose, publish its stamp on "
-                                           "/sim/lockstep/pose so that the simulator holds its clock until "
-                                           "the pose is fused (the scenario runner sets it; off on a vehicle)")
 
 
 class EstimationNode(SafemavNode):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from safemav.common import topics as T
 from safemav.common.params import param, section
 
 
@@ -138,3 +139,14 @@ class EstimationParams:
             raise ValueError("pose.buffer_s * imu.rate_hz must be <= 20000 samples")
         if self.pose.buffer_s * self.imu.rate_hz < 2:
             raise ValueError("pose.buffer_s must hold at least 2 IMU samples")
+
+
+# the node's schema (what the shipped parameter file holds): pure, so that harnesses and other plants load
+# the shipped files without ROS (issue 20)
+@dataclass(frozen=True)
+class EstimationNodeParams(EstimationParams):
+    publish_every: int = param(1, lo=1, hi=100, doc="publish /odometry every n-th IMU sample (1 = IMU rate)")
+    pose_topic: str = param(T.MOCAP_POSE)
+    lockstep_echo: bool = param(False, doc="simulation in lockstep only: after each pose, publish its stamp on "
+                                           "/sim/lockstep/pose so that the simulator holds its clock until "
+                                           "the pose is fused (the scenario runner sets it; off on a vehicle)")

@@ -8,7 +8,6 @@ latched failed flags; a detection is a /diagnostics event.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 from nav_msgs.msg import Odometry
@@ -16,36 +15,15 @@ from safemav_interfaces.msg import FcuState, MotorCommands, MotorHealth
 from sensor_msgs.msg import BatteryState, Imu
 
 from safemav.common import topics as T
-from safemav.common.params import param
 from safemav.common.rosnode import ERROR, OK, QOS_LATCHED, QOS_STREAM, SafemavNode, finite, run_node, stamp_to_s
 
-from .core import FaultParams, HealthEkf, deliverable, thrust_caps
+from .core import HealthEkf, deliverable, thrust_caps
+from .params import FaultNodeParams
 
 
 # a stamp older than this on the node's clock is not the process running late but another clock (a recording
 # replayed without its /clock): the timing rules below leave it alone
 _LAG_MAX_S = 1.0
-
-
-@dataclass(frozen=True)
-class FaultNodeParams(FaultParams):
-    bias_filter_s: float = param(2.0, gt=0, hi=100, unit="s", doc="time constant of the gyro-bias follower")
-    command_timeout_s: float = param(0.1, gt=0, hi=5, unit="s", doc="no fresh f_r → do not update health")
-    require_armed: bool = param(True, doc="estimate only while the flight controller reports armed: disarmed "
-                                          "motors do not follow f_r (and a vehicle on the ground does not follow "
-                                          "the rigid-body model), so no declaration is possible then; each arming "
-                                          "starts from healthy motors")
-    hold_when_behind_s: float = param(0.03, lo=0, hi=1, unit="s",
-                                      doc="an IMU sample older than this on the graph clock when it is taken (the "
-                                          "process fell behind the vehicle) declares no failure: the filter runs "
-                                          "on and decides on the first timely sample; a failure during such a "
-                                          "stretch is found that much later. 0: never hold")
-    airborne_height_m: float = param(0.2, lo=0, hi=10, unit="m", assumed=True,
-                                     doc="the filter runs only this far above the height at arming (/odometry): "
-                                         "on the ground the contact carries the weight whatever the motors do")
-    ground_hold: bool = param(True, doc="hold the filter on the ground (below airborne_height_m) and start it "
-                                        "afresh at each lift-off (a latched failure is kept); False: it runs "
-                                        "from arming, as before issue 19")
 
 
 class FaultNode(SafemavNode):

@@ -39,11 +39,11 @@ IMU_AT = {2: 0.003, 4: 0.002, 7: 0.003, 9: 0.002}     # plant step index in a 10
 def run(minutes: float, seed: int = 1, gust: float = 0.8, progress=None, sets=(), alloc_sets=()) -> dict:
     from pathlib import Path
     from safemav.allocation.core import Allocator
-    from safemav.allocation.node import AllocationNodeParams, with_idle
+    from safemav.allocation.params import AllocationNodeParams, with_idle
     from safemav.fault.core import HealthEkf, deliverable
-    from safemav.fault.node import FaultNodeParams
+    from safemav.fault.params import FaultNodeParams
     from safemav.nmpc.core import Nmpc, NmpcReference
-    from safemav.nmpc.node import NmpcNodeParams
+    from safemav.nmpc.params import NmpcNodeParams
     from safemav.sim.core import Plant
     from safemav.sim.schema import SimConfig
     root = Path(__file__).resolve().parents[3]

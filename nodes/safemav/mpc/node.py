@@ -22,7 +22,6 @@ integral terms of eq 3.27 start from zero at every take-off.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from nav_msgs.msg import Odometry
@@ -33,13 +32,12 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from safemav.common.grid import StampGrid
 from safemav.common import quat
 from safemav.common import topics as T
-from safemav.common.params import param
 from safemav.common.rosconv import ReferenceArrays, odometry_to_state, reference_from_msg
 from safemav.common.rosnode import (ERROR, OK, QOS_LATCHED, QOS_STREAM, WARN, SafemavNode, finite, run_node,
                                     stamp_to_s)
 
 from .core import FALLBACK_HOVER, FALLBACK_SHIFTED, QP_FAILED, REF_INVALID, STATE_INVALID, LinearMpc, MpcReference, MpcState
-from .params import MpcParams
+from .params import MpcNodeParams
 
 _FLAGS = ((REF_INVALID, "ref_invalid"), (STATE_INVALID, "state_invalid"), (QP_FAILED, "qp_failed"),
           (FALLBACK_SHIFTED, "shifted"), (FALLBACK_HOVER, "hover"))
@@ -50,24 +48,6 @@ def status_text(status: int) -> str:
     if status == 0:
         return "ok"
     return "+".join(name for bit, name in _FLAGS if status & bit) or f"status {status}"
-
-
-@dataclass(frozen=True)
-class MpcNodeParams(MpcParams):
-    rate_hz: float = param(20.0, gt=0, hi=1000, unit="Hz", doc="solve rate (thesis: 20 Hz position loop)")
-    output_rate_hz: float = param(100.0, gt=0, hi=1000, unit="Hz",
-                                  doc="setpoint rate: the last solve is re-sent in between (PX4 stream, lockstep)")
-    state_timeout_s: float = param(0.1, gt=0, hi=5, unit="s", doc="older odometry → stop commanding")
-    battery_timeout_s: float = param(2.0, gt=0, hi=60, unit="s", doc="older voltage → nominal voltage")
-    tick_deadline_ms: float = param(10.0, gt=0, hi=1000, unit="ms",
-                                    doc="a solve longer than this is a deadline miss (counted, reported)")
-    use_rates: bool = param(False, doc="send the yaw-rate command as feed-forward body rate (w_b, use_rates)")
-    reset_when_disarmed: bool = param(True, doc="reset the MPC (integral terms) while the FCU is disarmed")
-
-    def validate(self):
-        super().validate()
-        if self.output_rate_hz < self.rate_hz - 1e-9:
-            raise ValueError("output_rate_hz must be >= rate_hz")
 
 
 class MpcNode(SafemavNode):

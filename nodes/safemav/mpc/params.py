@@ -134,3 +134,23 @@ class MpcParams:
     def integral_thrust_max(self) -> float:
         """T_I bound as vertical acceleration (m/s^2): 1 kg-equivalent of weight on this mass."""
         return self.integral.mass_max_kg * 9.81 / self.vehicle.mass_kg
+
+
+# the node's schema (what the shipped parameter file holds): pure, so that harnesses and other plants load
+# the shipped files without ROS (issue 20)
+@dataclass(frozen=True)
+class MpcNodeParams(MpcParams):
+    rate_hz: float = param(20.0, gt=0, hi=1000, unit="Hz", doc="solve rate (thesis: 20 Hz position loop)")
+    output_rate_hz: float = param(100.0, gt=0, hi=1000, unit="Hz",
+                                  doc="setpoint rate: the last solve is re-sent in between (PX4 stream, lockstep)")
+    state_timeout_s: float = param(0.1, gt=0, hi=5, unit="s", doc="older odometry → stop commanding")
+    battery_timeout_s: float = param(2.0, gt=0, hi=60, unit="s", doc="older voltage → nominal voltage")
+    tick_deadline_ms: float = param(10.0, gt=0, hi=1000, unit="ms",
+                                    doc="a solve longer than this is a deadline miss (counted, reported)")
+    use_rates: bool = param(False, doc="send the yaw-rate command as feed-forward body rate (w_b, use_rates)")
+    reset_when_disarmed: bool = param(True, doc="reset the MPC (integral terms) while the FCU is disarmed")
+
+    def validate(self):
+        super().validate()
+        if self.output_rate_hz < self.rate_hz - 1e-9:
+            raise ValueError("output_rate_hz must be >= rate_hz")

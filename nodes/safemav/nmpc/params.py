@@ -14,6 +14,7 @@ from safemav.common.params import param, section
 from safemav.common.vehicle import Vehicle, allocation_matrix
 
 from .disturbance import DisturbanceParams
+from safemav.recovery.policy import RecoveryParams
 
 import numpy as np
 
@@ -215,3 +216,33 @@ def with_(p, **changes):
 __all__ = ["NmpcParams", "NmpcWeights", "NmpcSolver", "PRESETS", "preset", "default_params",
            "box_corners_feasible", "derive_input_box", "with_"]
 _ = dataclasses
+
+
+# the node's schema (what params/controllers/nmpc.yaml holds): pure, so that harnesses and other plants load
+# the shipped files without ROS (issue 20)
+@dataclass(frozen=True)
+class NmpcNodeParams(NmpcParams):
+    rate_hz: float = param(100.0, gt=0, hi=1000, unit="Hz")
+    state_timeout_s: float = param(0.1, gt=0, hi=5, unit="s", doc="older odometry → stop commanding")
+    path_rate_hz: float = param(10.0, gt=0, hi=100, unit="Hz")
+    delay_compensation_s: float = param(0.0, lo=0, hi=0.05, unit="s", assumed=True,
+                                        doc="expected time from the state's stamp until the command acts "
+                                            "(link to the flight controller, its mixer step): the NMPC starts "
+                                            "from the state predicted that far with the command in force")
+    tick_deadline_ms: float = param(10.0, gt=0, hi=1000, unit="ms",
+                                    doc="a solve longer than this is a deadline miss (counted, reported)")
+    stale_skip_s: float = param(0.0, lo=0, hi=1, unit="s",
+                                doc="a tick whose state is older than this on the graph clock when it is taken "
+                                    "(the process fell behind the vehicle and works through a backlog) is "
+                                    "skipped, at most max_stale_skips in a row: the next command comes from a "
+                                    "newer state and the backlog drains; 0 (the default): never skip. Off: "
+                                    "beside a busy process (ci-under-load) 0.025 s dropped 22 % of the ticks "
+                                    "of realtime_square, and its own effect was not measured apart from the "
+                                    "local bus's drain budget (issue 18)")
+    max_stale_skips: int = param(4, lo=0, hi=50, doc="stale ticks skipped in a row at most: then a tick is "
+                                                      "solved whatever its state's age")
+    age_compensation_max_s: float = param(0.05, lo=0, hi=0.2, unit="s",
+                                          doc="a tick's state already this old on the graph clock when the tick "
+                                              "starts (the process behind the vehicle) is predicted that much "
+                                              "further too, up to this; 0: delay_compensation_s only")
+    recovery: RecoveryParams = section(RecoveryParams)

@@ -90,10 +90,10 @@ class Setup:
     """Parameters and cores, built once and reset per run (the NMPC build is the slow part)."""
 
     def __init__(self, sets: list[str] = (), recovery: RecoveryParams | None = None):
-        from safemav.allocation.node import AllocationNodeParams
+        from safemav.allocation.params import AllocationNodeParams
         from safemav.fault.core import FaultParams
         from safemav.nmpc.core import Nmpc
-        from safemav.nmpc.node import NmpcNodeParams
+        from safemav.nmpc.params import NmpcNodeParams
         from safemav.sim.schema import SimConfig
 
         files = [str(ROOT / f) for f in FILES]
