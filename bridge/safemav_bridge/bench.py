@@ -28,7 +28,6 @@ def _free_port() -> int:
 def _ground_process(keys: str, port: int, out_path: str, n_total: int, deadline_s: float) -> int:
     """The ground side in its own process: records (arrival, send stamp, index) per message."""
     import json
-    import sys
 
     from rclpy.serialization import deserialize_message
     from nav_msgs.msg import Odometry

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import collections
 import json
-import time
 
 import zenoh
 from rclpy.clock import Clock, ClockType

@@ -5,7 +5,6 @@ service servers, rejected commands with their reasons, and peers that must get n
 """
 import json
 import shutil
-import socket
 import threading
 import time
 

@@ -13,7 +13,6 @@ import re
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading

@@ -4,7 +4,6 @@ The emulator is an independent implementation of PX4's side (its own frame conve
 rules, mixer and plant), so agreement here checks our conventions against someone else's.
 """
 import math
-import socket
 import threading
 import time
 from collections import deque

@@ -7,7 +7,6 @@ every message (and adds its own GCS heartbeats and requests), so the node must w
 real router between it and the FCU, not only with our own peer.
 """
 import shutil
-import socket
 import subprocess
 import sys
 import threading

@@ -1,5 +1,4 @@
 """Delta arm kinematics (thesis 2.3): FK∘IK identity, impossible solutions, reprojection, servos."""
-import math
 
 import numpy as np
 import pytest

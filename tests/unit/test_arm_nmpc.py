@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from safemav.arm import closedloop as CL
-from safemav.arm import kinematics as K
 from safemav.arm import nmpc as AN
 from safemav.common import quat
 from safemav.common.vehicle import G

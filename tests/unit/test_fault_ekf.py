@@ -7,7 +7,6 @@ the real Allocator, EKF at 400 Hz).
 """
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 import pytest

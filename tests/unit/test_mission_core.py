@@ -7,7 +7,7 @@ import pytest
 from safemav.common import params as P
 from safemav.mission.core import (ARMING, HOLD, IDLE, LAND, LANDED, TAKEOFF, WAYPOINT, Mission, MissionParams,
                                   VehicleView)
-from safemav.mission.trajectory import Segment, waypoint_trajectory
+from safemav.mission.trajectory import Segment
 
 
 def fly(p: MissionParams, t_end=60.0, dt=0.05, on_state=None):

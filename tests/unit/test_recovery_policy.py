@@ -7,7 +7,6 @@ import pytest
 from safemav.allocation.core import AllocationParams, Allocator
 from safemav.common import params as P
 from safemav.common import quat
-from safemav.common.vehicle import Vehicle
 from safemav.nmpc.params import NmpcWeights
 from safemav.recovery.policy import RecoveryParams, RecoveryPolicy, apply_allocation, reduced_box
 

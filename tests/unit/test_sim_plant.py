@@ -168,7 +168,6 @@ def test_gyroscopic_moment_from_unbalanced_rotor_momentum():
     for _ in range(400):
         p.step(DT, cmd)
         p.set_state(w_B=[0, 0, 0], q_WB=[0, 0, 0, 1])
-    s = p.state
     from safemav.common.vehicle import allocation_matrix
     A = allocation_matrix(p.vehicle.arm_length_m, p.vehicle.propulsion)
     wx = 2.0

@@ -110,7 +110,6 @@ def run_variant(name: str, extra: list[str], duration: float, out: Path, seed: i
     log = open(out / "launcher.log", "w")
     p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
     pids_file = out / "run" / "logs" / "pids.json"
-    samples: dict[str, list] = {}
     t_start = None
     try:
         while p.poll() is None:

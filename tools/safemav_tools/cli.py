@@ -16,7 +16,7 @@ import importlib
 import json
 import sys
 
-from . import PARAMS, ROOT
+from . import ROOT
 
 # name → module with bench(name, quick) (the modules live with the code they measure)
 BENCHES = {

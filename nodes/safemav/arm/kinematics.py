@@ -209,7 +209,6 @@ def inverse(p_AE, params: DeltaParams = DeltaParams(), use_safe_zone: bool = Tru
     th = np.stack(cand, axis=-1)                                             # (..., 3, 2)
     pc = np.broadcast_to(p[..., None, None, :], th.shape + (3,))
     valid = reach[..., None] & (th >= lim.theta_min_rad) & (th <= lim.theta_max_rad)
-    joint_ok = valid.copy()
     for k in range(2):
         ce, cf = _cones_single(pc[..., k, :], th[..., k], g)
         valid[..., k] &= (ce >= math.cos(lim.elbow_cone_rad)) & (cf >= math.cos(lim.effector_cone_rad))

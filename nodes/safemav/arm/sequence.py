@@ -16,7 +16,6 @@ approach and the retreat the MAV is a free flyer (track_E = 0, f^r = 0).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import inspect
 import os
-import math
 import signal
 import sys
 import threading

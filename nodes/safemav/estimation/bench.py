@@ -15,7 +15,7 @@ import numpy as np
 from safemav.common import quat
 
 from . import kernels as K
-from .core import Eskf, _prm
+from .core import Eskf
 from .params import EstimationParams
 from .simdata import make_flight
 

@@ -70,7 +70,7 @@ no-failure replay (a false alarm avoided).  The chosen model's replayed state be
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

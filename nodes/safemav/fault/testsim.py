@@ -19,7 +19,7 @@ import numpy as np
 
 from safemav.allocation.core import AllocationParams, Allocator
 from safemav.common import vehicle as veh
-from safemav.common.vehicle import G, N_MOTORS
+from safemav.common.vehicle import N_MOTORS
 
 from .core import FaultParams, HealthEkf
 

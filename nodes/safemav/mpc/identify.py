@@ -281,7 +281,7 @@ def fit_hover(voltage, thrust_cmd, vz, dt, train_frac=0.7, vz_max=0.1, az_max=0.
 
 
 def to_yaml(ident: Identification, node: str = "mpc") -> str:
-    lines = [f"# Linear MPC model identified from a recorded flight (thesis 3.4.2).",
+    lines = ["# Linear MPC model identified from a recorded flight (thesis 3.4.2).",
              f"# dt = {ident.dt:.4f} s; held-out validation fit (NRMSE %) / VAF %:"]
     for k, ft in ident.fits.items():
         lines.append(f"#   {k}: fit {ft.fit_val:.1f} %, VAF {ft.vaf_val:.1f} %"

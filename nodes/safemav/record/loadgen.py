@@ -209,7 +209,7 @@ def make_message(topic: str, k: int):
     return m
 
 
-def image_pixels(k: int) -> "np.ndarray":
+def image_pixels(k: int):
     """Frame k of the synthetic camera: a (H, W) uint8 grey gradient with a dark-on-bright square
     moving with k and pixel noise (sigma 3 DN, as the camera simulation's).  zstd packs it about
     1.4:1 (a rendered camsim frame: about 1.65:1), so it is not cheaper to record than the real one.
