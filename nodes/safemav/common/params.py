@@ -22,7 +22,7 @@ import dataclasses
 import math
 import typing
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import yaml
 
@@ -121,7 +121,7 @@ def parse_set(expr: str) -> tuple[str, str, Any]:
     return node.strip(), key.strip(), value
 
 
-def collect(files: list[str | Path], node_name: str, sets: list[str] = ()) -> Flat:
+def collect(files: list[str | Path], node_name: str, sets: Sequence[str] = ()) -> Flat:
     """Merge files in order, then ``--set`` overrides addressed to this node (or ``*``)."""
     flat: Flat = {}
     for f in files:
@@ -261,6 +261,6 @@ def to_flat(obj, prefix: str = "") -> dict:
     return out
 
 
-def load(cls, files: list[str | Path], node_name: str, sets: list[str] = ()):
+def load(cls, files: list[str | Path], node_name: str, sets: Sequence[str] = ()):
     """The usual path: files + overrides for one node → validated ``cls``."""
     return build(cls, collect(files, node_name, sets))

@@ -66,8 +66,8 @@ def from_matrix(C: np.ndarray) -> np.ndarray:
     else:
         s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
         q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    q = np.array(q)
-    return q if q[3] >= 0 else -q
+    qa = np.array(q)
+    return qa if qa[3] >= 0 else -qa
 
 
 def exp(theta: np.ndarray) -> np.ndarray:

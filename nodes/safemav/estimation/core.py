@@ -150,11 +150,11 @@ class Eskf:
         self._P = np.zeros((N + 1, K.NE, K.NE))
         self._S = N               # scratch slot
         self._n = 0               # IMU samples accepted so far (logical index of the next one)
-        self._k0 = None           # first logical index holding a valid state (None: not initialised)
+        self._k0: int | None = None           # first logical index holding a valid state (None: not initialised)
         self._meas: list[_Meas] = []       # accepted poses inside the window, sorted by stamp
         self._meas_t: list[float] = []
         self._pending: list[_Meas] = []    # poses stamped after the newest IMU sample
-        self._first = None        # (t, r_WS, q_WS) of the first initialising pose
+        self._first: tuple | None = None        # (t, r_WS, q_WS) of the first initialising pose
         self._keep = None         # (x, P) kept for re-initialisation
         self._t_pose = -math.inf  # stamp of the newest accepted pose
         self._consec_outliers = 0
@@ -171,7 +171,7 @@ class Eskf:
 
     def reset(self) -> None:
         """Forget everything (state, history, counters); same parameters."""
-        self.__init__(self.params)
+        type(self).__init__(self, self.params)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -185,6 +185,7 @@ class Eskf:
 
     def _lo(self) -> int:
         """Oldest logical index whose state is valid."""
+        assert self._k0 is not None, "not initialised"
         return max(self._k0, self._n - self._N)
 
     # ------------------------------------------------------------------ IMU

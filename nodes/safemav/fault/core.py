@@ -372,7 +372,7 @@ class HealthEkf:
         self._count = np.zeros(N_MOTORS, dtype=np.int64)
         self._last_sign = np.zeros(N_MOTORS)
         self._rev_timer = np.zeros(N_MOTORS)
-        self._last = None
+        self._last: HealthEstimate | None = None
         self._fresh = True
         self._dcount = 0         # consecutive steps with the health deficit above isolate_deficit
         self._t = 0.0            # seconds of data since reset
@@ -526,7 +526,7 @@ class HealthEkf:
         p = self.params
         last = self._last
         quiet = last is not None and not self._failed.any() and self._count.max() == 0 and self._dcount == 0
-        if quiet:
+        if quiet and last is not None:
             L = last.L[np.abs(fr) >= p.detect_min_thrust_n]
             # a uniform deficit lowers all six alike; a failing motor drops alone, within tens of ms
             quiet = L.size == 0 or float(L.min()) >= p.scale_freeze_L

@@ -181,7 +181,7 @@ class MissionOutput:
 class Mission:
     def __init__(self, p: MissionParams):
         self.p = p
-        self._view = None
+        self._view: VehicleView | None = None
         self.state = IDLE
         self.previous = IDLE
         self.reason = "waiting for the vehicle"
@@ -191,11 +191,11 @@ class Mission:
         self.wp_index = 0
         self._started = False
         self._auto_done = False
-        self._t_first = None
-        self._touch_since = None
+        self._t_first: float | None = None
+        self._touch_since: float | None = None
         self._changed = False
-        self._arm_request = None
-        self._paused = None     # (trajectory, t, arrivals) of a mission interrupted by "hold" (for "resume")
+        self._arm_request: bool | None = None
+        self._paused: tuple | None = None     # (trajectory, t, arrivals) of a mission interrupted by "hold" (for "resume")
         self._pending: list = []  # transitions not yet handed out (MissionOutput.transitions)
 
     # ------------------------------------------------------------------ transitions
@@ -302,11 +302,12 @@ class Mission:
         self._arm_request = None if self.state != ARMING else self._arm_request
         if self._t_first is None and view.connected:
             self._t_first = t                   # auto-start counts from the first tick with a connected vehicle
+        t_first = t if self._t_first is None else self._t_first     # (only read once connected: then it is set)
         if self.state == IDLE:
-            if view.connected and p.auto_start and not self._auto_done and t - self._t_first >= p.start_delay_s:
+            if view.connected and p.auto_start and not self._auto_done and t - t_first >= p.start_delay_s:
                 # retry while the pre-flight checks refuse, until start_timeout_s; then the operator decides
                 ok, why = self.command(t, "start")
-                give_up = self._t_first + p.start_delay_s + p.start_timeout_s
+                give_up = t_first + p.start_delay_s + p.start_timeout_s
                 if ok:
                     self._auto_done = True
                 elif t >= give_up:
@@ -315,7 +316,7 @@ class Mission:
                 else:
                     self.reason = f"{why} (auto-start retries until t = {give_up:.0f} s)"
             elif view.connected and not self._auto_done:
-                self.reason = "ready" if not p.auto_start else f"starting in {p.start_delay_s - (t - self._t_first):.1f} s"
+                self.reason = "ready" if not p.auto_start else f"starting in {p.start_delay_s - (t - t_first):.1f} s"
             elif not view.connected and not self._auto_done:
                 self.reason = "waiting for the flight controller's heartbeat"
             self.traj = Trajectory.hold(t, view.r_WB, view.yaw)
@@ -331,11 +332,13 @@ class Mission:
         elif self.state in FLYING and not view.armed:
             self._go(t, LANDED if self.state in (LAND, ABORT) else IDLE, "vehicle disarmed")
         elif self.state == TAKEOFF:
+            assert self.traj is not None                # set by _begin_takeoff
             if t >= self.traj.t_end and np.linalg.norm(view.r_WB - self._takeoff_target) < 0.3:
                 self._begin_mission(t, view)
         elif self.state == WAYPOINT:
             while self.wp_index < len(self.arrivals) and t >= self.arrivals[self.wp_index]:
                 self.wp_index += 1
+            assert self.traj is not None                # set by _begin_mission
             if t >= self.traj.t_end:
                 if p.mission == "step" or not p.land_at_end:
                     self.traj = Trajectory.hold(t, *self._hold_point(t))
@@ -376,6 +379,7 @@ class Mission:
 
     def _begin_mission(self, t: float, view: VehicleView) -> None:
         p = self.p
+        assert self.traj is not None                    # the take-off's
         here, _, _, yaw, _ = self.traj.sample(t)
         if p.mission == "hover":
             self.traj = Trajectory.hold(t, here, yaw)

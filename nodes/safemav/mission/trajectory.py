@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -97,10 +98,10 @@ class Shifted:
 class Trajectory:
     """A sequence of segments; before the first / after the last it holds the end points."""
 
-    def __init__(self, segments: list[Segment]):
+    def __init__(self, segments: Sequence[Segment | Shifted]):
         if not segments:
             raise ValueError("a trajectory needs at least one segment")
-        self.segments = segments
+        self.segments = list(segments)
 
     @classmethod
     def hold(cls, t0: float, p, yaw: float) -> "Trajectory":

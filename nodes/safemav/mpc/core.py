@@ -198,7 +198,7 @@ class LinearMpc:
         self._buf = _Buffers(self.axes, self.N, self.nx)
         self._zero3 = np.zeros(3)
         self._refbuf = [np.zeros((self.N + 1, 3)) for _ in range(3)]
-        self._pwm_cache = (None, None)
+        self._pwm_cache: tuple[float | None, tuple[float, float, float] | None] = (None, None)
         ig = p.integral
         self._integ = np.array([1.0 if ig.enabled else 0.0, ig.k_att, ig.k_thrust,
                                 p.integral_att_max_rad, p.integral_thrust_max, ig.active_err_max_m,
@@ -217,9 +217,9 @@ class LinearMpc:
         self._buf.qprev[:] = 0                    # the next solve starts cold
         self.u_prev = np.zeros(3)
         self.u_I = np.zeros(3)
-        self.last_stamp = None
-        self.last_good_ref = None       # (r (3,), yaw)
-        self.last_U = None              # (N, 3) QP inputs of the last optimal solve
+        self.last_stamp: float | None = None
+        self.last_good_ref: tuple[np.ndarray, float] | None = None       # (r (3,), yaw)
+        self.last_U: np.ndarray | None = None              # (N, 3) QP inputs of the last optimal solve
         self.shift_count = 0
 
     # ------------------------------------------------------------------ references
@@ -405,7 +405,9 @@ class LinearMpc:
             w = math.sqrt(max(thrust, 0.0) / N_MOTORS / prop.k_T_pos)
             if volt != self._pwm_cache[0]:
                 self._pwm_cache = (volt, prop.pwm_coefficients(volt))
-            a2, a1, a0 = self._pwm_cache[1]
+            coeffs = self._pwm_cache[1]
+            assert coeffs is not None
+            a2, a1, a0 = coeffs
             if abs(a2) < 1e-12:
                 c = (w - a0) / a1
             else:

@@ -300,7 +300,7 @@ class Nmpc:
         self._Xw = np.zeros_like(self.X)
         self._Uw = np.zeros_like(self.U)
         self._prepared = False
-        self._prep_ref = None
+        self._prep_ref: NmpcReference | None = None
         self.reset()
 
     # ------------------------------------------------------------------ run-time changes (no rebuild)
@@ -438,15 +438,16 @@ class Nmpc:
             Xw[:] = self.X
             Uw[:] = self.U
 
-    def solve(self, x0, ref: NmpcReference) -> NmpcSolution:
-        """One control tick: x0 (13,) measured state, ref over the horizon -> NmpcSolution."""
+    def solve(self, x0, ref: NmpcReference | None) -> NmpcSolution:
+        """One control tick: x0 (13,) measured state, ref over the horizon -> NmpcSolution (a missing or
+        malformed ref gives a fallback solution that says why, as a bad x0 does)."""
         t_start = time.perf_counter()
         self._prepared = False
         x0, why = self._check_x0(x0)
         if why is None:
             why = self._check_ref(ref)
-        if why is not None:
-            return self._fallback(why, t_start)
+        if why is not None or ref is None:
+            return self._fallback(why or "bad_ref_type", t_start)
         self._fill_reference(ref, x0[3:7])
         self._warm_start(x0, ref)
         Xw, Uw, P = self._Xw, self._Uw, self.P

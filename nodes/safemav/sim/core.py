@@ -129,7 +129,7 @@ def pack_params(vehicle: Vehicle, pp: PlantParams) -> np.ndarray:
         a2, a1, a0 = [prop.pwm_a2[0]] * 2, [prop.pwm_a1[0]] * 2, [prop.pwm_a0[0]] * 2
         n = 2
     else:
-        V, a2, a1, a0 = prop.pwm_voltages_v, prop.pwm_a2, prop.pwm_a1, prop.pwm_a0
+        V, a2, a1, a0 = list(prop.pwm_voltages_v), list(prop.pwm_a2), list(prop.pwm_a1), list(prop.pwm_a0)
     P[K.P_PWMV:K.P_PWMV + n] = V
     P[K.P_A2:K.P_A2 + n] = a2
     P[K.P_A1:K.P_A1 + n] = a1
