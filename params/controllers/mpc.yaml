@@ -18,6 +18,9 @@ mpc:
 # loaded machine (real-time factor 0.2) BATTERY_STATUS (2 Hz simulated) can be > 5 s of wall time
 # apart, the thrust model then falls back to the nominal voltage and the vehicle sinks or climbs
 # 1-5 cm (seen in `safemav sim aabm`). A slow voltage is still the best voltage: keep it.
+# The MPC commands newtons; the link turns them into PX4's normalised thrust with its thrust command model
+# (mavlink.thrust: the propulsion model by default; `safemav identify` writes an identified Fig 3.4 hover
+# line as mavlink.thrust.mode: linear_hover, hover_a, hover_b).
 mavlink:
   ros__parameters:
     output_mode: attitude

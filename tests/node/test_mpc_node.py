@@ -78,7 +78,7 @@ def test_hover_gives_a_level_attitude_and_weight_thrust_and_survives_nan(ros):
     roll, pitch, yaw = quat.to_euler(q)
     assert abs(math.degrees(roll)) < 0.5 and abs(math.degrees(pitch)) < 0.5 and abs(math.degrees(yaw)) < 0.5
     assert last.thrust_n == pytest.approx(m_kg * G, rel=0.02)
-    assert 0.2 < last.thrust_normalized < 0.8
+    assert math.isnan(last.thrust_normalized)       # newtons only: the link converts them (mavlink.thrust)
     assert last.header.frame_id == T.WORLD_FRAME and not last.use_rates
     assert all(s.status == "ok" and not s.fallback for s in rig.stats)
     assert rig.stats[-1].solver == "mpc/aabm"

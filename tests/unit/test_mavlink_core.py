@@ -290,3 +290,34 @@ def test_stream_requests_parse_and_go_one_after_the_other():
 def test_bad_stream_requests_are_a_parameter_error():
     with pytest.raises(ValueError, match="stream_requests"):
         C.MavlinkParams(stream_requests="ODOMETRY:often").validate()
+
+
+# ---------------------------------------------------------------- the thrust command model (Fig 3.4), the link's
+@pytest.mark.parametrize("mode", ["propulsion", "linear_hover"])
+def test_thrust_command_model_inverse_and_voltage_trend(mode):
+    from safemav.common.vehicle import G
+    veh, model = Vehicle(), C.ThrustCommandModel(mode=mode)
+    V = np.linspace(13.4, 16.6, 7)
+    for T in (5.0, 12.0, 18.35, 30.0):
+        for v in V:
+            c, sat = C.collective_thrust_command(T, v, veh, model)
+            assert 0.0 < c < 1.0 and not sat
+            assert C.collective_thrust_from_command(c, v, veh, model) == pytest.approx(T, rel=1e-9)
+    hov = [C.collective_thrust_command(veh.mass_kg * G, v, veh, model)[0] for v in V]
+    assert np.all(np.diff(hov) < 0)          # Fig 3.4: higher voltage, lower hover command
+    assert C.collective_thrust_command(1e6, 15.0, veh, model) == (1.0, True)
+    assert C.collective_thrust_command(-1.0, 15.0, veh, model) == (0.0, True)
+
+
+def test_linear_hover_line_defaults_match_the_propulsion_model():
+    """The default hover line (hover_a, hover_b) is the propulsion model's Fig 3.4 line, and the fit finds it."""
+    from safemav.common.vehicle import G
+    veh, d = Vehicle(), C.ThrustCommandModel()
+    V = np.linspace(13.2, 16.8, 19)
+    c = [C.collective_thrust_command(veh.mass_kg * G, v, veh)[0] for v in V]
+    a, b, rmse = C.fit_hover_line(V, c)
+    assert rmse < 0.006
+    line = C.ThrustCommandModel(mode="linear_hover")
+    assert np.allclose([C.collective_thrust_command(veh.mass_kg * G, v, veh, line)[0] for v in V], c, atol=0.01)
+    assert a == pytest.approx(d.hover_a, abs=0.01) and b == pytest.approx(d.hover_b, abs=1e-3)
+

@@ -16,7 +16,6 @@ from safemav.mpc.core import LinearMpc, MpcReference, MpcState
 from safemav.mpc.model import build_axis, condense, discretize, full_continuous, monolithic_qp
 from safemav.mpc.params import MpcParams
 from safemav.mpc.qp import gi_solve_dense
-from safemav.mpc.thrust import fit_hover_line, hover_command, normalized_thrust, thrust_from_normalized
 
 
 @pytest.fixture(scope="module")
@@ -181,7 +180,6 @@ def test_hover_command_at_reference(mpc_aabm):
     assert out.ok and out.iterations == 0
     assert out.thrust_n == pytest.approx(m.p.vehicle.mass_kg * G, rel=1e-9)
     assert quat.angle_between(out.q_WB_cmd, quat.IDENTITY) < 1e-9
-    assert out.thrust_normalized == pytest.approx(hover_command(m.p.thrust.nominal_voltage_v, m.p))
 
 
 def test_yaw_rate_command():
@@ -245,32 +243,6 @@ def test_integral_bounds_eq_3_27():
     assert uI[2] == pytest.approx(1.0 * G / m.p.vehicle.mass_kg)  # 1 kg equivalent
 
 
-# ---------------------------------------------------------------- thrust model
-@pytest.mark.parametrize("mode", ["propulsion", "linear_hover"])
-def test_normalized_thrust_inverse_and_voltage_trend(mode):
-    p = build(MpcParams, {"thrust.mode": (mode, "t")})
-    V = np.linspace(13.4, 16.6, 7)
-    for T in (5.0, 12.0, 18.35, 30.0):
-        for v in V:
-            c = normalized_thrust(T, v, p)
-            assert 0.0 < c < 1.0
-            assert thrust_from_normalized(c, v, p) == pytest.approx(T, rel=1e-9)
-    hov = [hover_command(v, p) for v in V]
-    assert np.all(np.diff(hov) < 0)          # Fig 3.4: higher voltage, lower hover command
-    assert normalized_thrust(1e6, 15.0, p) == 1.0 and normalized_thrust(-1.0, 15.0, p) == 0.0
-
-
-def test_linear_hover_line_defaults_match_propulsion_model():
-    p = MpcParams()
-    V = np.linspace(13.2, 16.8, 19)
-    c = [hover_command(v, p) for v in V]
-    a, b, rmse = fit_hover_line(V, c)
-    assert rmse < 0.006
-    pl = build(MpcParams, {"thrust.mode": ("linear_hover", "t")})
-    assert np.allclose([hover_command(v, pl) for v in V], c, atol=0.01)
-    assert a == pytest.approx(p.thrust.hover_a, abs=0.01) and b == pytest.approx(p.thrust.hover_b, abs=1e-3)
-
-
 # ---------------------------------------------------------------- parameters
 def test_params_validation():
     with pytest.raises(ParamError):
@@ -298,7 +270,7 @@ def test_fuzz_random_states_and_references_never_raise():
             q[rng.integers(4)] = rng.choice([np.nan, np.inf, 1e30])
         st = MpcState(rng.normal(size=3) * 10 ** rng.uniform(-2, 4), rng.normal(size=3) * 5,
                       q, rng.normal(size=3) * 3 if i % 2 else None,
-                      stamp_s=float(i) * 0.05, voltage_v=float(rng.choice([14.8, np.nan, -1.0, 25.0])))
+                      stamp_s=float(i) * 0.05)
         kind = i % 4
         rows = int(rng.integers(1, N1 + 5))
         r = rng.normal(size=(rows, 3)) * 10 ** rng.uniform(-2, 3) if kind else rng.normal(size=3)
@@ -308,7 +280,6 @@ def test_fuzz_random_states_and_references_never_raise():
         out = m.solve(st, ref)
         assert np.all(np.isfinite(out.q_WB_cmd)) and abs(np.linalg.norm(out.q_WB_cmd) - 1) < 1e-9
         assert np.isfinite(out.thrust_n) and 0.0 <= out.thrust_n <= 6 * m.p.vehicle.propulsion.f_max_pos
-        assert 0.0 <= out.thrust_normalized <= 1.0
         assert np.all(np.abs(out.u_N[:, :2]) <= math.radians(30.0) + math.radians(1.5) + 1e-6)
         if out.status == core.OK:
             assert out.qp_status == (0, 0, 0)

@@ -99,5 +99,8 @@ def test_hover_thrust_line_fig_3_4(flight, tmp_path):
     assert h.coeffs["hover_a"] + h.coeffs["hover_b"] * 15.0 == pytest.approx(a_true + b_true * 15.0, abs=0.005)
     out = tmp_path / "m.yaml"
     out.write_text(idf.to_yaml(ident))
-    p = build(MpcParams, read_file(out, "mpc"))
+    build(MpcParams, read_file(out, "mpc"))                 # the MPC's section loads (it has no hover line)
+    from safemav.mavlink.core import MavlinkParams
+    p = build(MavlinkParams, read_file(out, "mavlink"))     # the link's thrust command model gets it
+    assert p.thrust.mode == "linear_hover"
     assert p.thrust.hover_b == pytest.approx(h.coeffs["hover_b"], rel=1e-5)

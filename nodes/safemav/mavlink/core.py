@@ -27,7 +27,7 @@ from safemav.common import frames as F
 from safemav.common import quat as Q
 from safemav.common.frames import enu_to_ned, flu_to_frd, frd_to_flu, ned_to_enu  # noqa: F401 (the link's API)
 from safemav.common.params import param, section
-from safemav.common.vehicle import N_MOTORS, Propulsion, Vehicle
+from safemav.common.vehicle import G, N_MOTORS, Propulsion, Vehicle
 
 # --------------------------------------------------------------------------------- constants
 
@@ -84,9 +84,24 @@ class ImuNoise:
 
 
 @dataclass(frozen=True)
+class ThrustCommandModel:
+    """Collective thrust [N] → PX4's normalised thrust [0, 1] at the battery voltage (thesis Fig 3.4): the
+    one thrust → command model of the project, owned by the link (the MAVLink node and the px4_dds node).
+    The linear MPC works in newtons; ``safemav identify`` fits ``linear_hover`` from a recorded flight."""
+    mode: str = param("propulsion", choices=("propulsion", "linear_hover"),
+                      doc="propulsion: eq 2.8/2.9 per motor (T/6 -> omega -> command at V); linear_hover: the "
+                          "identified hover line c_hover(V) = hover_a + hover_b V of Fig 3.4, scaled to other "
+                          "thrusts as c = c_hover(V) (T / m g)^exponent")
+    hover_a: float = param(1.217, assumed=True, doc="c_hover = hover_a + hover_b * V (linear_hover)")
+    hover_b: float = param(-0.04345, assumed=True, unit="1/V")
+    exponent: float = param(0.5, gt=0, hi=2, assumed=True, doc="c = c_hover (T/mg)^exponent (linear_hover)")
+
+
+@dataclass(frozen=True)
 class MavlinkParams:
     vehicle: Vehicle = section(Vehicle)
     imu_noise: ImuNoise = section(ImuNoise)
+    thrust: ThrustCommandModel = section(ThrustCommandModel)
     url: str = param("udpin:0.0.0.0:14540",
                      doc="serial:/dev/ttyACM0:921600 | udpin:HOST:PORT | udpout:HOST:PORT | tcp:HOST:PORT")
     source_system: int = param(1, lo=1, hi=255, doc="our MAVLink system id")
@@ -224,19 +239,46 @@ def imu_from_highres(acc_frd, gyro_frd) -> tuple[np.ndarray, np.ndarray]:
 
 # --------------------------------------------------------------------------------- thrust models
 
-def collective_thrust_command(thrust_n: float, voltage_v: float, vehicle: Vehicle) -> tuple[float, bool]:
-    """Normalised PX4 thrust in [0, 1] for collective thrust T [N] at battery voltage V.
+def collective_thrust_command(thrust_n: float, voltage_v: float, vehicle: Vehicle,
+                              model: ThrustCommandModel | None = None) -> tuple[float, bool]:
+    """Normalised PX4 thrust in [0, 1] for collective thrust T [N] at battery voltage V (``model``: the
+    link's ThrustCommandModel; None: propulsion).
 
-    Per-motor thrust T/6 → ω (eq 2.8, normal rotation) → c (eq 2.9 at V).  Returns (c, saturated).
+    propulsion: per-motor thrust T/6 → ω (eq 2.8, normal rotation) → c (eq 2.9 at V); linear_hover:
+    c = (hover_a + hover_b V) (T / m g)^exponent (Fig 3.4).  Returns (c, saturated).
     """
     if not (math.isfinite(thrust_n) and math.isfinite(voltage_v)):
         raise ValueError("non-finite thrust or voltage")
+    if model is not None and model.mode == "linear_hover":
+        c_hover = model.hover_a + model.hover_b * voltage_v
+        c = c_hover * (max(thrust_n, 0.0) / (vehicle.mass_kg * G)) ** model.exponent
+        return min(max(c, 0.0), 1.0), thrust_n < 0 or c > 1.0
     prop = vehicle.propulsion
     f = max(thrust_n, 0.0) / N_MOTORS
     omega = float(prop.omega_from_thrust(f))
     c = float(prop.command_from_omega(omega, voltage_v))
     saturated = thrust_n < 0 or (c >= 1.0 and float(prop.omega_from_command(1.0, voltage_v)) < omega - 1e-9)
     return min(max(c, 0.0), 1.0), saturated
+
+
+def collective_thrust_from_command(c: float, voltage_v: float, vehicle: Vehicle,
+                                   model: ThrustCommandModel | None = None) -> float:
+    """Inverse of :func:`collective_thrust_command`: the collective thrust [N] of command c at voltage V."""
+    c = min(max(float(c), 0.0), 1.0)
+    if model is not None and model.mode == "linear_hover":
+        c_hover = model.hover_a + model.hover_b * voltage_v
+        return vehicle.mass_kg * G * (c / c_hover) ** (1.0 / model.exponent)
+    return N_MOTORS * float(vehicle.propulsion.thrust_from_command(c, voltage_v))
+
+
+def fit_hover_line(voltage_v, hover_command) -> tuple[float, float, float]:
+    """Least-squares line c_hover = a + b V from hover samples (Fig 3.4): (hover_a, hover_b, rmse)."""
+    V = np.asarray(voltage_v, dtype=float).ravel()
+    c = np.asarray(hover_command, dtype=float).ravel()
+    A = np.stack([np.ones_like(V), V], axis=1)
+    coef, *_ = np.linalg.lstsq(A, c, rcond=None)
+    rmse = float(np.sqrt(np.mean((A @ coef - c) ** 2)))
+    return float(coef[0]), float(coef[1]), rmse
 
 
 @dataclass(frozen=True)

@@ -506,7 +506,7 @@ class MavlinkNode(SafemavNode):
         t_us = payload[1] & 0xFFFFFFFFFFFFFFFF
         if payload[0] == "attitude":
             _, _, q_px4, w_frd, thrust_n, use_rates = payload
-            c, sat = C.collective_thrust_command(thrust_n, v, p.vehicle)
+            c, sat = C.collective_thrust_command(thrust_n, v, p.vehicle, p.thrust)
             if sat:
                 self.diag.count("thrust_saturated")
             mask = 0 if use_rates else (C.ATT_IGNORE_ROLL_RATE | C.ATT_IGNORE_PITCH_RATE | C.ATT_IGNORE_YAW_RATE)

@@ -24,7 +24,6 @@ from . import kernel as _kernel
 from .model import AXES, AxisQp, build_axis
 from .qp import to_csr
 from .params import MpcParams
-from .thrust import normalized_thrust
 
 # status flags (bitwise)
 OK = 0
@@ -40,15 +39,13 @@ SHIFT_MAX = 5
 class MpcState:
     """Estimated state: r_WB (3,) m, v_WB (3,) m/s in W, q_WB (4,) [x,y,z,w], w_B (3,) rad/s body rate.
 
-    stamp_s (optional) is used only to integrate eq 3.27 between calls; voltage_v (optional)
-    for the normalised thrust.
+    stamp_s (optional) is used only to integrate eq 3.27 between calls.
     """
     r_WB: np.ndarray
     v_WB: np.ndarray
     q_WB: np.ndarray
     w_B: np.ndarray | None = None
     stamp_s: float | None = None
-    voltage_v: float | None = None
 
 
 @dataclass
@@ -74,7 +71,6 @@ class MpcOutput:
     yaw_cmd_rad: float
     yaw_rate_cmd_rps: float
     thrust_n: float                 # collective thrust (N)
-    thrust_normalized: float        # PX4 [0, 1] at the given / nominal battery voltage
     u_N: np.ndarray                 # (N, 3) planned [theta_r, phi_r, T_r] incl. integral terms
     u_integral: np.ndarray          # (3,) [theta_I, phi_I, T_I] of eq 3.27
     predicted_x_N: np.ndarray       # (N+1, nx) predicted model state in N (eq 3.1a order)
@@ -198,7 +194,6 @@ class LinearMpc:
         self._buf = _Buffers(self.axes, self.N, self.nx)
         self._zero3 = np.zeros(3)
         self._refbuf = [np.zeros((self.N + 1, 3)) for _ in range(3)]
-        self._pwm_cache: tuple[float | None, tuple[float, float, float] | None] = (None, None)
         ig = p.integral
         self._integ = np.array([1.0 if ig.enabled else 0.0, ig.k_att, ig.k_thrust,
                                 p.integral_att_max_rad, p.integral_thrust_max, ig.active_err_max_m,
@@ -384,36 +379,13 @@ class LinearMpc:
         if p.thrust.tilt_compensation:
             thrust /= max(tz, 0.3)
         thrust = min(max(thrust, 0.0), self._f_max)
-        volt = state.voltage_v
-        if volt is None or not (isinstance(volt, (int, float, np.floating)) and math.isfinite(volt)
-                                and volt > 0):
-            volt = p.thrust.nominal_voltage_v
         yaw_rate_cmd = yaw_rate_ref + p.yaw_rate_gain * quat.wrap_pi(yaw_ref0 - yaw)
         slack_max = float(info[3])
         return MpcOutput(q_WB_cmd=q_cmd, roll_cmd_rad=rc, pitch_cmd_rad=pc, yaw_cmd_rad=yc,
                          yaw_rate_cmd_rps=float(yaw_rate_cmd), thrust_n=thrust,
-                         thrust_normalized=self._normalized(thrust, float(volt)),
                          u_N=u_cmd, u_integral=self.u_I.copy(), predicted_x_N=X, predicted_r_WB=r_pred,
                          slack_active=slack_max > 1e-5, slack_max=slack_max, status=status,
                          qp_status=qs, iterations=int(info[4]))
-
-    def _normalized(self, thrust: float, volt: float) -> float:
-        p = self.p
-        if p.thrust.mode == "propulsion":
-            # scalar fast path of eq 2.8 / 2.9 (same as thrust.normalized_thrust)
-            prop = p.vehicle.propulsion
-            w = math.sqrt(max(thrust, 0.0) / N_MOTORS / prop.k_T_pos)
-            if volt != self._pwm_cache[0]:
-                self._pwm_cache = (volt, prop.pwm_coefficients(volt))
-            coeffs = self._pwm_cache[1]
-            assert coeffs is not None
-            a2, a1, a0 = coeffs
-            if abs(a2) < 1e-12:
-                c = (w - a0) / a1
-            else:
-                c = (-a1 + math.sqrt(max(a1 * a1 - 4 * a2 * (a0 - w), 0.0))) / (2 * a2)
-            return min(max(c, 0.0), 1.0) if w > 0 else 0.0
-        return float(normalized_thrust(thrust, volt, p))
 
     def _hover_output(self, yaw_ref, status: int) -> MpcOutput:
         p = self.p
@@ -425,7 +397,6 @@ class LinearMpc:
         r0 = self.last_good_ref[0] if self.last_good_ref is not None else np.full(3, np.nan)
         return MpcOutput(q_WB_cmd=quat.from_yaw(yaw_c), roll_cmd_rad=0.0, pitch_cmd_rad=0.0,
                          yaw_cmd_rad=yaw_c, yaw_rate_cmd_rps=0.0, thrust_n=thrust,
-                         thrust_normalized=float(normalized_thrust(thrust, p.thrust.nominal_voltage_v, p)),
                          u_N=np.zeros((N, 3)), u_integral=self.u_I.copy(),
                          predicted_x_N=np.full((N + 1, self.nx), np.nan),
                          predicted_r_WB=np.tile(r0, (N + 1, 1)), slack_active=False, slack_max=0.0,

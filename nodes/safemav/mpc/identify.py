@@ -12,9 +12,10 @@ Signals (arrays of equal length n, uniformly sampled):
   v_N (n, 3) velocity in frame N  -- or v_W (n, 3) plus yaw (n,) [rad];
   az_cmd [m/s^2] commanded vertical acceleration T^r of eq 3.5 (optional, for c_z);
   voltage [V] and thrust_cmd [0..1] normalised PX4 thrust (optional): the hover-thrust line
-  c_hover(V) = a + b V of Fig 3.4 is fitted on the near-hover samples (|v_z| and |a_z| small).
+  c_hover(V) = a + b V of Fig 3.4 is fitted on the near-hover samples (|v_z| and |a_z| small). It is
+  the link's thrust command model (``mavlink.thrust``, mode linear_hover): the MPC commands newtons.
 
-CLI: ``python -m safemav.mpc.identify flight.npz [-o mpc_model.yaml] [--node mpc]``
+CLI: ``python -m safemav.mpc.identify flight.npz [-o mpc_model.yaml] [--node mpc] [--link mavlink]``
 (.npz with those keys, a .csv with a header naming the columns: t, theta_cmd, phi_cmd,
 theta, phi, vx, vy, vz, az_cmd, or an MCAP recording / bag directory of a linear-MPC flight:
 /odometry and /attitude_setpoint resampled on a uniform grid by :func:`signals_from_mcap`).
@@ -217,10 +218,15 @@ class Identification:
         for ax in "xyz":
             if ax in f:
                 out[f"coeffs.c_{ax}"] = f[ax].coeffs["c"]
-        if "hover" in f:
-            out["thrust.hover_a"] = f["hover"].coeffs["hover_a"]
-            out["thrust.hover_b"] = f["hover"].coeffs["hover_b"]
         return out
+
+    def link_params(self) -> dict:
+        """Flat keys of the link's thrust command model (``mavlink.thrust.*``, ``px4_dds.thrust.*``): the
+        identified hover line of Fig 3.4, which the link uses to turn the MPC's newtons into PX4 commands."""
+        if "hover" not in self.fits:
+            return {}
+        c = self.fits["hover"].coeffs
+        return {"thrust.mode": "linear_hover", "thrust.hover_a": c["hover_a"], "thrust.hover_b": c["hover_b"]}
 
     def report(self) -> str:
         lines = [f"{'signal':8s} {'coefficients':52s} fit_train% fit_val% VAF_val%"]
@@ -280,20 +286,23 @@ def fit_hover(voltage, thrust_cmd, vz, dt, train_frac=0.7, vz_max=0.1, az_max=0.
                vaf(thrust_cmd[va], pred(va)), {"n_hover": int(hov.sum())})
 
 
-def to_yaml(ident: Identification, node: str = "mpc") -> str:
+def to_yaml(ident: Identification, node: str = "mpc", link: str = "mavlink") -> str:
     lines = ["# Linear MPC model identified from a recorded flight (thesis 3.4.2).",
              f"# dt = {ident.dt:.4f} s; held-out validation fit (NRMSE %) / VAF %:"]
     for k, ft in ident.fits.items():
         lines.append(f"#   {k}: fit {ft.fit_val:.1f} %, VAF {ft.vaf_val:.1f} %"
                      + (f", vertical bias {ft.extra['bias']:+.3f} m/s^2" if "bias" in ft.extra else ""))
-    lines += [f"{node}:", "  ros__parameters:"]
-    groups: dict = {}
-    for k, v in ident.params().items():
-        sec, key = k.split(".", 1)
-        groups.setdefault(sec, []).append((key, v))
-    for sec, items in groups.items():
-        lines.append(f"    {sec}:")
-        lines += [f"      {key}: {v:.6g}" for key, v in items]
+    for name, flat in ((node, ident.params()), (link, ident.link_params())):
+        if not flat:
+            continue
+        lines += [f"{name}:", "  ros__parameters:"]
+        groups: dict = {}
+        for k, v in flat.items():
+            sec, key = k.split(".", 1)
+            groups.setdefault(sec, []).append((key, v))
+        for sec, items in groups.items():
+            lines.append(f"    {sec}:")
+            lines += [f"      {key}: {v if isinstance(v, str) else f'{v:.6g}'}" for key, v in items]
     return "\n".join(lines) + "\n"
 
 
@@ -406,6 +415,7 @@ def main(argv=None) -> int:
     ap.add_argument("signals", help=".npz or .csv with the recorded signals, or an MCAP recording / bag directory")
     ap.add_argument("-o", "--output", help="ROS 2 parameter YAML to write")
     ap.add_argument("--node", default="mpc", help="node name in the YAML (default mpc)")
+    ap.add_argument("--link", default="mavlink", help="the link node that gets the hover line (mavlink or px4_dds)")
     ap.add_argument("--train-frac", type=float, default=0.7)
     a = ap.parse_args(argv)
     try:
@@ -415,7 +425,7 @@ def main(argv=None) -> int:
         print(f"identify: {e}", file=sys.stderr)
         return 2
     print(ident.report())
-    text = to_yaml(ident, a.node)
+    text = to_yaml(ident, a.node, a.link)
     if a.output:
         Path(a.output).write_text(text)
         print(f"wrote {a.output}")

@@ -1,4 +1,4 @@
-"""Linear MPC node: /odometry + /reference + /battery → /attitude_setpoint (q_WB, T) and /mpc/stats.
+"""Linear MPC node: /odometry + /reference → /attitude_setpoint (q_WB, T [N]) and /mpc/stats.
 
 The position MPC of thesis 3.4-3.5 / 3.7.1 (:class:`safemav.mpc.core.LinearMpc`) runs on a grid of
 the node clock driven by the state, like the NMPC node: a solve starts as soon as an odometry sample
@@ -26,7 +26,6 @@ import math
 import numpy as np
 from nav_msgs.msg import Odometry
 from safemav_interfaces.msg import AttitudeThrust, FcuState, SolverStats
-from sensor_msgs.msg import BatteryState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from safemav.common.grid import StampGrid
@@ -61,9 +60,8 @@ class MpcNode(SafemavNode):
         self.x = None
         self.t_x = -1e9
         self.ref = None                 # (ts, r, v, a, yaw_unwrapped, yaw_rate)
-        self.voltage = None             # (V, receipt time)
         self.armed = None               # None: no FcuState seen (standalone / tests)
-        self.last_cmd = None            # (q, w, thrust, thrust_normalized)
+        self.last_cmd = None            # (q, w, thrust)
         self.tick = 0
         self.solves = 0
         self.misses = 0
@@ -75,7 +73,6 @@ class MpcNode(SafemavNode):
         self.create_subscription(Odometry, T.ODOMETRY, self._on_odom, QOS_STREAM)
         self.create_subscription(MultiDOFJointTrajectory, T.REFERENCE, self._on_ref, QOS_STREAM,
                                  adapt=reference_from_msg)
-        self.create_subscription(BatteryState, T.BATTERY, self._on_battery, QOS_STREAM)
         self.create_subscription(FcuState, T.FCU_STATE, self._on_fcu, QOS_LATCHED)
         self.timer = self.create_timer(0.05, self._watchdog)
         self.diag.set("model", self.p.model)
@@ -86,13 +83,6 @@ class MpcNode(SafemavNode):
         self.armed = bool(m.armed)
         if not self.armed and self.p.reset_when_disarmed:
             self.core.reset()
-
-    def _on_battery(self, m: BatteryState) -> None:
-        v = float(m.voltage)
-        if not (math.isfinite(v) and 0.0 < v < 100.0):
-            self.diag.count("rejected_battery")
-            return
-        self.voltage = (v, self.now_s())
 
     def _on_ref(self, ref: ReferenceArrays | None) -> None:
         if ref is None:
@@ -166,10 +156,7 @@ class MpcNode(SafemavNode):
 
     def _solve(self, stamp, t: float) -> None:
         x = self.x
-        volt = None
-        if self.voltage is not None and self.now_s() - self.voltage[1] <= self.p.battery_timeout_s:
-            volt = self.voltage[0]
-        st = MpcState(r_WB=x[0:3], v_WB=x[7:10], q_WB=x[3:7], w_B=x[10:13], stamp_s=t, voltage_v=volt)
+        st = MpcState(r_WB=x[0:3], v_WB=x[7:10], q_WB=x[3:7], w_B=x[10:13], stamp_s=t)
         if self.ref is not None and t > self.ref[0][-1] + 1.0:
             self.diag.count("stale_reference_ticks")
         out = self.core.solve(st, self.reference_at(t, x[0:3]))
@@ -190,8 +177,8 @@ class MpcNode(SafemavNode):
         self.diag.set("slack_max", f"{out.slack_max:.3g}")
         q = np.asarray(out.q_WB_cmd, float)
         w = np.array([0.0, 0.0, float(out.yaw_rate_cmd_rps)])
-        if finite(q, w, out.thrust_n, out.thrust_normalized) and abs(np.linalg.norm(q) - 1.0) < 1e-3:
-            self.last_cmd = (q, w, float(out.thrust_n), float(out.thrust_normalized))
+        if finite(q, w, out.thrust_n) and abs(np.linalg.norm(q) - 1.0) < 1e-3:
+            self.last_cmd = (q, w, float(out.thrust_n))
             self._publish(stamp, *self.last_cmd)
         else:                                       # the core never returns this; do not send it if it does
             self.diag.count("rejected_outputs")
@@ -210,14 +197,14 @@ class MpcNode(SafemavNode):
         s.cost = -1.0                               # the core reports no cost
         self.stats_pub.publish(s)
 
-    def _publish(self, stamp, q, w, thrust_n, thrust_normalized) -> None:
+    def _publish(self, stamp, q, w, thrust_n) -> None:
         m = AttitudeThrust()
         m.header.stamp = stamp
         m.header.frame_id = T.WORLD_FRAME
         m.q_wb.x, m.q_wb.y, m.q_wb.z, m.q_wb.w = (float(v) for v in q)
         m.w_b.x, m.w_b.y, m.w_b.z = (float(v) for v in w)
         m.thrust_n = thrust_n
-        m.thrust_normalized = thrust_normalized
+        m.thrust_normalized = math.nan    # the link's: it converts thrust_n at the measured voltage (mavlink.thrust)
         m.use_rates = bool(self.p.use_rates)
         self.pub.publish(m)
 

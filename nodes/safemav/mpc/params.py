@@ -87,15 +87,9 @@ class Integral:
 
 @dataclass(frozen=True)
 class ThrustModel:
-    """Normalised PX4 thrust from collective thrust and battery voltage (Fig 3.4)."""
-    mode: str = param("propulsion", choices=("propulsion", "linear_hover"),
-                      doc="propulsion: eq 2.8/2.9 per motor; linear_hover: c_hover(V) = a + b V (Fig 3.4)")
-    hover_a: float = param(1.217, assumed=True, doc="c_hover = hover_a + hover_b * V")
-    hover_b: float = param(-0.04345, assumed=True, unit="1/V")
-    exponent: float = param(0.5, gt=0, hi=2, assumed=True, doc="c = c_hover (T/mg)^exponent in linear_hover")
+    """The collective thrust [N] the MPC commands. Its conversion to PX4's normalised thrust at the battery
+    voltage (Fig 3.4) is the link's (``safemav.mavlink.core.ThrustCommandModel``, ``mavlink.thrust.*``)."""
     tilt_compensation: bool = param(True, assumed=True, doc="collective = m (T^r + g) / (cos phi cos theta)")
-    nominal_voltage_v: float = param(14.8, gt=0, hi=60, unit="V", assumed=True,
-                                     doc="used when no battery voltage is measured (4S)")
 
 
 @dataclass(frozen=True)
@@ -144,7 +138,6 @@ class MpcNodeParams(MpcParams):
     output_rate_hz: float = param(100.0, gt=0, hi=1000, unit="Hz",
                                   doc="setpoint rate: the last solve is re-sent in between (PX4 stream, lockstep)")
     state_timeout_s: float = param(0.1, gt=0, hi=5, unit="s", doc="older odometry → stop commanding")
-    battery_timeout_s: float = param(2.0, gt=0, hi=60, unit="s", doc="older voltage → nominal voltage")
     tick_deadline_ms: float = param(10.0, gt=0, hi=1000, unit="ms",
                                     doc="a solve longer than this is a deadline miss (counted, reported)")
     use_rates: bool = param(False, doc="send the yaw-rate command as feed-forward body rate (w_b, use_rates)")

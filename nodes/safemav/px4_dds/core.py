@@ -241,8 +241,9 @@ class AttitudeOut:
     saturated: bool
 
 
-def attitude_setpoint(q_wb_xyzw, thrust_n: float, voltage_v: float, vehicle: Vehicle) -> AttitudeOut:
-    c, sat = MC.collective_thrust_command(thrust_n, voltage_v, vehicle)
+def attitude_setpoint(q_wb_xyzw, thrust_n: float, voltage_v: float, vehicle: Vehicle,
+                      model: MC.ThrustCommandModel | None = None) -> AttitudeOut:
+    c, sat = MC.collective_thrust_command(thrust_n, voltage_v, vehicle, model)
     return AttitudeOut(MC.px4_q_from_enu_flu(q_wb_xyzw), [0.0, 0.0, -float(c)], sat)
 
 

@@ -340,7 +340,7 @@ class Px4DdsNode(SafemavNode):
                 self.pub_torque.publish(VehicleTorqueSetpoint(timestamp=ts, timestamp_sample=ts_sample,
                                                               xyz=out.torque_xyz))
             else:
-                out = C.attitude_setpoint(data[0], data[1], v, p.vehicle)
+                out = C.attitude_setpoint(data[0], data[1], v, p.vehicle, p.thrust)
                 if out.saturated:
                     self.diag.count("thrust_saturated")
                 m = VehicleAttitudeSetpoint(timestamp=ts, yaw_sp_move_rate=0.0, q_d=out.q_d,

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from safemav.common.params import param, section
 from safemav.common.vehicle import N_MOTORS, Vehicle
-from safemav.mavlink.core import ImuNoise
+from safemav.mavlink.core import ImuNoise, ThrustCommandModel
 
 OUTPUT_MODES = ("none", "motors", "wrench", "attitude")
 PX4_MAX_MOTORS = 12          # ActuatorMotors.NUM_CONTROLS
@@ -18,6 +18,7 @@ PX4_MAX_MOTORS = 12          # ActuatorMotors.NUM_CONTROLS
 @dataclass(frozen=True)
 class Px4DdsParams:
     vehicle: Vehicle = section(Vehicle)
+    thrust: ThrustCommandModel = section(ThrustCommandModel)   # attitude mode: the MAVLink link's model
     imu_noise: ImuNoise = section(ImuNoise)
     namespace: str = param("", doc="PX4's UXRCE_DDS_NS / PX4_UXRCE_DDS_NS: topics become /NS/fmu/...; '' = none")
     target_system: int = param(1, lo=1, hi=255, doc="PX4's MAV_SYS_ID (VehicleCommand.target_system)")
