@@ -474,9 +474,12 @@ def test_arm_and_offboard_on_a_multithreaded_executor(ros):
 
     from rclpy.executors import MultiThreadedExecutor
     port = free_port()
-    # land_on_stale off: this is about the services; a probe's stream that stalls under load must not land it
-    node = MavlinkNode(overrides={"url": f"udpin:127.0.0.1:{port}", "command_timeout_s": 0.3, "land_on_stale": False},
-                       context=ros.context)
+    # land_on_stale off: this is about the services; a probe's stream that stalls under load must not land it.
+    # max_command_age_s 1 s: the probe's setpoints come through a MultiThreadedExecutor that also runs the
+    # node's callbacks, and it delayed them past the default 0.25 s in 1 of 4 runs on an idle host (the
+    # stream then stopped and the peer left OFFBOARD, as PX4 would): staleness has its own tests above
+    node = MavlinkNode(overrides={"url": f"udpin:127.0.0.1:{port}", "command_timeout_s": 0.3, "land_on_stale": False,
+                                  "max_command_age_s": 1.0}, context=ros.context)
     probe = __import__("rclpy").create_node("mt_probe", context=ros.context)
     ex = MultiThreadedExecutor(num_threads=3, context=ros.context)
     ex.add_node(node)
@@ -487,10 +490,11 @@ def test_arm_and_offboard_on_a_multithreaded_executor(ros):
         while not stop.is_set():
             ex.spin_once(timeout_sec=0.02)
     spinner = th.Thread(target=spin, daemon=True)
-    # PX4's own COM_OF_LOSS_T (1 s) rather than the peer's stricter 0.5 s: this test is about the services
-    # on several executor threads; a 0.5 s stall of the test process's stream on a busy host left
-    # OFFBOARD for AUTO.LOITER once (session 11), which is PX4's rule working, not the handshake failing
-    peer = Px4LikePeer(f"udpout:127.0.0.1:{port}", offboard_loss_s=1.0).start()
+    # an offboard-loss time of 2 s (PX4's COM_OF_LOSS_T, 1 s by default, is a parameter) rather than the peer's
+    # stricter 0.5 s: this test is about the services on several executor threads; a stall of the test
+    # process's stream left OFFBOARD for AUTO.LOITER (session 11; session 13: 1 s, with the 0.25 s command
+    # age), which is PX4's rule working, not the handshake failing
+    peer = Px4LikePeer(f"udpout:127.0.0.1:{port}", offboard_loss_s=2.0).start()
     pub = probe.create_publisher(AttitudeThrust, topics.ATTITUDE_SETPOINT, QOS_STREAM)
 
     def send():
