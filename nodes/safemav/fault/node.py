@@ -8,7 +8,6 @@ latched failed flags; a detection is a /diagnostics event.
 """
 from __future__ import annotations
 
-
 import numpy as np
 from nav_msgs.msg import Odometry
 from safemav_interfaces.msg import FcuState, MotorCommands, MotorHealth

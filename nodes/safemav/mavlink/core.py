@@ -68,7 +68,6 @@ UINT16_MAX = 65535
 INT16_MAX = 32767
 
 
-
 # --------------------------------------------------------------------------------- parameters
 
 URL_SCHEMES = ("serial", "udpin", "udpout", "tcp", "tcpin")
