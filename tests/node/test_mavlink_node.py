@@ -126,7 +126,14 @@ def test_imu_400hz_in_enu_flu_with_fcu_attitude(rig, ros, fast_path):
     assert s1 - s0 > 100
     # every sample sent in the window is published (some may still be in flight at its end)
     assert ros.spin_until(lambda: len(rig.imu) - n0 >= s1 - s0, 3), (len(rig.imu) - n0, s1 - s0)
-    m = rig.imu[-1]
+    # the FCU attitude rides on a sample only while it is fresh (attitude_timeout_s, FCU time): the receive thread
+    # publishes IMU at once while the attitude is taken on the node thread, so a stall of the node thread (the full
+    # suite, once in four CI runs of session 13) leaves some samples without it (covariance -1, REP 145). Most must
+    # carry it; the newest that does is checked
+    window = rig.imu[n0:]
+    with_att = [x for x in window if x.orientation_covariance[0] > 0]
+    assert len(with_att) >= 0.5 * len(window), (len(with_att), len(window))
+    m = with_att[-1]
     assert m.header.frame_id == "imu"
     expect_q = C.q_enu_flu_from_px4([q_nf[3], q_nf[0], q_nf[1], q_nf[2]])
     got_q = [m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w]
